@@ -16,6 +16,19 @@ figures:
   indices: []              # ... and these scenario indices of the split
   snapshot_times_s: [1.0, 3.0, 5.0]
   animate: true            # a GIF of the first chosen scenario
+  models: [baseline, unpredictability]   # plans drawn in snapshots and the GIF (bands: all)
+zigzag:                    # the artificial zig-zag experiment (paper Fig. 1): one neighbour weaves
+  enabled: true
+  split: test
+  amplitude_m: 1.0         # lateral amplitude of the weave
+  period_s: 3.0            # its period
+  slot: target_preceding   # which neighbour weaves
+  scenario: null           # index in the split; null: the eligible one closest to the human
+  snapshot_step: null      # step of the figure; null: the lane-change step
+transfer:                  # cross-dataset generalisation: this run's rewards on another dataset
+  data: null               # a config of conf/data/ (ngsim_i80, highd, synthetic, ...); null: off
+  overrides: {}            # its keys to change, e.g. +transfer.overrides.root=/data/i80
+  splits: [test]           # tables in run_dir/transfer/<dataset>-<fingerprint>/results
 hydra:
   run:
     dir: ${run_dir}/evaluation

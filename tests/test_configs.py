@@ -11,6 +11,7 @@ from omegaconf import OmegaConf, open_dict
 from unpred.cli import CONF_DIR
 from unpred.features import FeatureConfig
 from unpred.irl import IRLConfig
+from unpred.pipeline.models import model_specs
 from unpred.planner import PlannerConfig
 
 GROUPS = {
@@ -53,7 +54,9 @@ def test_train_config_composes_for_every_dataset(data, tmp_path):
     assert isinstance(instantiate(cfg.features), FeatureConfig)
     assert isinstance(instantiate(cfg.irl), IRLConfig)
     assert isinstance(instantiate(cfg.planner), PlannerConfig)
-    assert set(resolved["reward"]["models"]) == {"baseline", "unpredictability"}
+    specs = model_specs(resolved)
+    assert list(specs)[:2] == ["baseline", "unpredictability"]
+    assert {s.z for s in specs.values()} == {"observed", "shuffled", "noise", "sigma"}
 
 
 @pytest.mark.parametrize("trainer", GROUPS["trainer"])

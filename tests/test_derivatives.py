@@ -122,7 +122,10 @@ CASES = [
 
 @pytest.mark.parametrize("form, scene_name, slow", CASES)
 def test_against_finite_differences(form, scene_name, slow):
-    config = FeatureConfig(form=form)
+    # The paper's phi_pz overflows where c_p z^2 exceeds the gap at crawling speed (the smooth
+    # form floors it): the paper form is checked with the paper-sized c_p, c_f.
+    paper_sized = {} if form == "smooth" else {"c_p": 50.0, "c_f": 50.0}
+    config = FeatureConfig(form=form, **paper_sized)
     scene = make_scene(scene_name)
     norm = fit_normaliser(scene, config)
     u = random_actions(scene, seed=len(scene_name), slow=slow)

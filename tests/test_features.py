@@ -22,8 +22,9 @@ from unpred.features import (
 )
 from unpred.reward import LinearReward
 
-PAPER = FeatureConfig(form="paper")
-SMOOTH = FeatureConfig(form="smooth")
+# The hand-computed cases use c_p = c_f = 50 (the shrink c z^2 stays below the squared gaps).
+PAPER = FeatureConfig(form="paper", c_p=50.0, c_f=50.0)
+SMOOTH = FeatureConfig(form="smooth", c_p=50.0, c_f=50.0)
 UP = math.pi / 2  # heading along +y
 W = 3.7
 TARGET = (-W, 0.0)  # target centreline x = -3.7
@@ -187,6 +188,20 @@ def test_hand_computed_value(config, setting, feature, expected):
     assert one_step(config, **setting)[feature] == pytest.approx(expected, rel=1e-12, abs=1e-15)
 
 
+def test_the_smooth_form_floors_the_shrunk_gap_at_contact_and_the_paper_form_does_not():
+    ahead = {0: (0.0, 20.0, 18.0, 1.0)}  # straight ahead: h1 = 1 (paper), sig(pi/2 / 0.1)
+    # c z^2 = 1000 m^2 exceeds the squared gap (< 400 m^2).
+    paper = one_step(FeatureConfig(form="paper", c_p=1000.0), neighbours=ahead)
+    assert paper["phi_pz"] == pytest.approx(paper["phi_p"] * math.exp(1000.0 / 20.0**2))
+    smooth = one_step(FeatureConfig(form="smooth", c_p=1000.0), neighbours=ahead)
+    assert smooth["phi_pz"] == pytest.approx(-sig(UP / 0.1), rel=1e-12)
+    # Where c z^2 equals the squared gap the floor is eps log 2 (softplus at 0).
+    gap2 = -math.log(-paper["phi_p"]) * 20.0**2
+    exact = one_step(FeatureConfig(form="smooth", c_p=gap2, eps_gap2=2.0), neighbours=ahead)
+    expected = -sig(UP / 0.1) * math.exp(-2.0 * math.log(2.0) / 400.25)  # s(v)^2 = v^2 + 0.5^2
+    assert exact["phi_pz"] == pytest.approx(expected, rel=1e-9)
+
+
 def test_features_use_the_neighbours_at_the_next_step():
     """Step k is scored with the neighbours at k+1: a neighbour present only at step 0 counts
     for nothing, one present only at the last step counts at feature step K-1."""
@@ -333,7 +348,7 @@ def test_reward_and_feature_configs_compose():
     conf = Path(__file__).resolve().parents[1] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         cfg = compose(overrides=["+reward=paper", "+features=default"])
-    assert tuple(cfg.reward.models.baseline) == BASELINE_FEATURES
-    assert tuple(cfg.reward.models.unpredictability) == FEATURE_NAMES
+    assert tuple(cfg.reward.models.baseline.features) == BASELINE_FEATURES
+    assert tuple(cfg.reward.models.unpredictability.features) == FEATURE_NAMES
     config = instantiate(cfg.features)
     assert isinstance(config, FeatureConfig) and config == FeatureConfig()

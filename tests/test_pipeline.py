@@ -66,6 +66,10 @@ def test_train_writes_rewards_metrics_and_returns_the_objective(trained):
     for model, p in (("baseline", 5), ("unpredictability", 7)):
         stored = json.loads((run_dir / "irl" / f"{model}.json").read_text())
         assert len(stored["reward"]["theta"]) == p and min(stored["reward"]["theta"]) >= 0
+    weights = (run_dir / "results" / "weights.md").read_text()
+    assert "phi_pz" in weights and "Wald" in weights and "bootstrap" in weights.lower()
+    boot = json.loads((run_dir / "irl" / "unpredictability-bootstrap.json").read_text())
+    assert boot["fingerprint"] and boot["bootstrap"]["method"] == "linearised"
     assert any((run_dir / "tensorboard").iterdir())
     assert (run_dir / "predictor" / "evaluation.json").is_file()
     z_report = json.loads((run_dir / "z" / "report.json").read_text())["splits"]["train"]
@@ -85,12 +89,44 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
         table = (run_dir / "results" / f"table_{split}.md").read_text()
         assert "weighted average" in table and "MEE" in table
         assert (run_dir / "results" / f"table_{split}.csv").is_file()
+        for control in ("placebo_shuffled", "placebo_noise", "sigma"):
+            assert f"MEE ({control})" in table
         paired = (run_dir / "results" / f"paired_{split}.md").read_text()
         assert "| pooled |" in paired and "Wilcoxon" in paired
+        assert "MEE_placebo_shuffled - MEE_unpredictability" in paired
+        assert re.search(r"- unpredictability (beats|does not differ)", paired)
     assert metrics["test/diff_ci_low"] <= metrics["test/diff_mean"] <= metrics["test/diff_ci_high"]
+    vs = "test/placebo_noise_vs_unpredictability"
+    assert metrics[f"{vs}/diff_ci_low"] <= metrics[f"{vs}/diff_ci_high"]
+    assert {"test/mee/sigma", "test/mee/placebo_shuffled"} <= set(metrics)
     figures = run_dir / "figures"
     assert list(figures.glob("snapshot_*.png")) and list(figures.glob("state_bands_*.png"))
-    assert list(figures.glob("*.gif"))
+    assert list(figures.glob("*.gif")) and (figures / "zigzag.png").is_file()
+    zigzag = json.loads((run_dir / "results" / "zigzag.json").read_text())
+    assert set(zigzag["min_distance"]) == {"baseline", "unpredictability"}
+    assert zigzag["z_mean"]["woven"] != zigzag["z_mean"]["original"]
+
+
+def test_evaluate_on_another_dataset_with_the_runs_rewards(trained):
+    run_dir, data_dir, _ = trained
+    cache.STAGE_LOG.clear()
+    overrides = [
+        "transfer.data=synthetic",
+        "+transfer.overrides.generator.seed=1",
+        "+transfer.overrides.generator.duration_s=40",
+        "zigzag.enabled=false",
+        "figures.animate=false",
+    ]
+    metrics = evaluate(eval_config(run_dir, *overrides))
+    actions = stage_actions()
+    assert actions["irl/unpredictability"] == "reused"  # theta comes from the run, not refit
+    (out,) = (run_dir / "transfer").glob("synthetic-*")
+    table = (out / "results" / "table_test.md").read_text()
+    assert "rewards learned on synthetic" in table and "weighted average" in table
+    assert (out / "results" / "paired_test.md").is_file()
+    key = f"transfer/{out.name}/test/mee_w"
+    assert metrics[key] > 0 and metrics[key] != metrics["test/mee_w"]
+    assert (data_dir / "synthetic" / "seed1_effectTrue" / "trajectories-t0.txt").is_file()
 
 
 def test_rerun_reuses_every_stage(trained):
@@ -100,7 +136,9 @@ def test_rerun_reuses_every_stage(trained):
     actions = stage_actions()
     assert actions["data"] == "reused" and actions["z"] == "reused"
     assert actions["irl/baseline"] == actions["irl/unpredictability"] == "reused"
-    assert actions["plans/train"] == "reused"
+    assert actions["z/sigma"] == "reused"
+    for model in ("baseline", "unpredictability", "placebo_shuffled", "placebo_noise", "sigma"):
+        assert actions[f"irl/{model}"] == "reused" and actions[f"plans/{model}/train"] == "reused"
 
 
 def test_changed_feature_setting_recomputes_only_irl_and_plans(trained):
@@ -109,7 +147,8 @@ def test_changed_feature_setting_recomputes_only_irl_and_plans(trained):
     train(train_config(run_dir, data_dir, "features.t_p=1.5"))
     actions = stage_actions()
     assert actions["data"] == "reused" and actions["z"] == "reused"
-    assert actions["irl/baseline"] == "computed" and actions["plans/train"] == "computed"
+    assert actions["irl/baseline"] == "computed"
+    assert actions["plans/baseline/train"] == "computed"
     # and back: the original setting is computed again, not confused with the new one
     cache.STAGE_LOG.clear()
     train(train_config(run_dir, data_dir))

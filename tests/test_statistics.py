@@ -55,3 +55,37 @@ def test_paired_table_has_a_pooled_row_and_markdown():
     assert df["mean_diff"].iloc[-1] == pytest.approx((10 * 0.3 + 5 * 0.1) / 15)
     text = format_paired_markdown(df, "Paired")
     assert "| pooled | 15 |" in text and "95 % bootstrap CI" in text
+
+
+def test_comparisons_and_verdicts_name_the_better_model():
+    from unpred.evaluation.statistics import (
+        comparison_table,
+        format_comparisons_markdown,
+        verdict,
+    )
+
+    gen = torch.Generator().manual_seed(0)
+    w = 2.0 + torch.rand(80, generator=gen, dtype=torch.float64)
+    per_dataset = {
+        "a": {"baseline": w[:40], "aware": w[:40] - 0.1, "placebo": w[:40] + 0.0},
+        "b": {"baseline": w[40:], "aware": w[40:] - 0.1, "placebo": w[40:] + 0.0},
+    }
+    pairs = [("baseline", "aware"), ("placebo", "aware"), ("aware", "placebo")]
+    df = comparison_table(per_dataset, pairs, n_resamples=500, seed=0)
+    assert len(df) == 3 * 3 and set(df["comparison"]) == {
+        "baseline - aware",
+        "placebo - aware",
+        "aware - placebo",
+    }
+    pooled = df[(df["dataset"] == "pooled") & (df["model_a"] == "baseline")].iloc[0]
+    assert pooled["mean_diff"] == pytest.approx(0.1) and pooled["n"] == 80
+    assert verdict(df, "baseline", "aware").startswith("aware beats baseline significantly")
+    assert verdict(df, "aware", "placebo").startswith("aware beats placebo significantly")
+    # Identical plans: no difference.
+    same = {k: {"x": v["baseline"], "y": v["baseline"].clone()} for k, v in per_dataset.items()}
+    flat = comparison_table(same, [("x", "y")], n_resamples=200)
+    assert verdict(flat, "x", "y").startswith("y does not differ significantly from x")
+    text = format_comparisons_markdown(df, "T", [verdict(df, "placebo", "aware")])
+    assert "mean MEE_placebo - MEE_aware (m)" in text and "- aware beats placebo" in text
+    with pytest.raises(DataError):
+        verdict(df, "aware", "baseline")

@@ -137,3 +137,26 @@ def test_bad_input_is_named():
         results_table(PER_DATASET, models=("baseline",))
     with pytest.raises(DataError, match="columns"):
         format_markdown(pd.DataFrame({"dataset": ["x"]}), "T")
+
+
+def test_control_models_add_columns_by_hand():
+    # control c: A: 2, 2, 2 (mean 2, imp 0 %), B: 5, 5 (mean 5, imp 0 %); pooled mean 3.2
+    per_dataset = {
+        name: {"baseline": w, "unpredictability": p, "placebo": w.clone().fill_(w.mean())}
+        for name, (w, p) in PER_DATASET.items()
+    }
+    table = results_table(per_dataset, ("baseline", "unpredictability", "placebo"))
+    assert list(table.columns[: len(COLUMNS)]) == list(COLUMNS)
+    assert table["mee_placebo_mean"].tolist() == pytest.approx([2.0, 5.0, 3.2])
+    assert table["mee_placebo_std"].tolist()[:2] == pytest.approx([0.0, 0.0])
+    assert table["improvement_placebo_pct"].tolist() == pytest.approx([0.0, 0.0, 0.0])
+    # The paper's columns are those of the two-model table.
+    pd.testing.assert_frame_equal(table.loc[:, list(COLUMNS)], results_table(PER_DATASET))
+    text = format_markdown(table, "T")
+    assert "| MEE (placebo) | % Imp (placebo) |" in text
+    assert "| us101 t0 | 3 | 2.00 ± 1.00 | 1.33 ± 0.58 | 33.33 % | 2.00 ± 0.00 | 0.00 % |" in text
+    assert "MEE_w+ (unpredictability)" in format_console(table, "T")
+    with pytest.raises(DataError, match="no MEE of the models"):
+        results_table(per_dataset, ("baseline", "unpredictability", "sigma"))
+    with pytest.raises(DataError, match="mapping form"):
+        results_table(PER_DATASET, ("baseline", "unpredictability", "placebo"))

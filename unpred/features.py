@@ -25,9 +25,10 @@ Two forms (``FeatureConfig.form``):
   (a = +-pi, the branch cut of atan2), where the gate is below 1e-6 and the term negligible.
 h2 uses d^2 = (signed distance)^2 in both forms: that is the paper's value and already smooth.
 
-Where c_p z^2 exceeds |p - p_i|^2 (a neighbour closer than sqrt(c_p) z) the exponent of
-phi_pz / phi_fz is positive and grows like 1 / s(v)^2, as the paper's formula does; at crawling
-speeds with a large z it can overflow, and ``FeatureNormaliser.fit`` refuses such values.
+Where c_p z^2 exceeds |p - p_i|^2 (a neighbour closer than sqrt(c_p) z) the paper's exponent
+of phi_pz / phi_fz is positive and grows like 1 / s(v)^2; at crawling speeds with a large z it
+overflows (``FeatureNormaliser.fit`` refuses such values). The smooth form floors the effective
+squared gap softly at 0 (``eps_gap2``), which bounds phi_pz / phi_fz by their value at contact.
 
 The feature code is written on arbitrary leading dims (...) so that the same function runs on
 (N, K), on flattened points and under ``torch.func.vmap`` (see ``unpred.derivatives``).
@@ -63,30 +64,38 @@ class FeatureConfig:
       of travel scores e^-1 and two seconds e^-4: the usual 1-2 s time-headway range.
     - c = 1.0 /rad: a car 20 m ahead in the next lane (a ~ 0.18 rad) keeps h1 ~ 0.83,
       one at 45 degrees 0.46.
-    - c_p, c_f = 50: c z^2 is subtracted from a squared gap of tens to hundreds of m^2; with
-      z = 1 m it removes 50 m^2 (a 10 m gap looks like 7 m), with z = 0.3 m only 4.5 m^2, so
-      erratic neighbours matter and steady ones barely do.
+    - c_p, c_f = 2e4 m^2/m^2: z from a 0.2 s look-back is centimetres (steady cars ~0.02 m,
+      erratic ones ~0.04-0.2 m), and c z^2 is subtracted from squared gaps of hundreds of
+      m^2 (a 1 s gap at 25 m/s is 625 m^2): z = 0.02 m removes 8 m^2, z = 0.05 m 50 m^2 and
+      z = 0.2 m 800 m^2, so only clearly unpredictable neighbours look closer. With the
+      paper-sized c of tens, phi_pz and phi_fz are copies of phi_p and phi_f.
     - speed_floor = 0.5 m/s keeps t^2 s(v)^2 away from 0 in stopped traffic.
     - eps_distance = 0.1 m, eps_angle = 0.05 rad: the smooth |.| differs from |.| by less
       than eps; gate_width = 0.1 rad: the logistic gate goes from 0.83 to 0.17 over
       pi/2 -+ 0.16 rad.
+    - eps_gap2 = 1 m^2 (smooth form): the effective squared gap |p - p_i|^2 - c z^2 of phi_pz /
+      phi_fz is floored smoothly at 0 (a softplus of width eps_gap2): an unpredictable car
+      can look as close as touching, not closer, so the terms stay bounded by their value at
+      contact; beyond 20 eps_gap2 the floor is the identity.
     """
 
     t_p: float = 1.0
     t_f: float = 1.0
     c: float = 1.0
-    c_p: float = 50.0
-    c_f: float = 50.0
+    c_p: float = 2.0e4
+    c_f: float = 2.0e4
     speed_floor: float = 0.5
     form: str = "smooth"
     eps_distance: float = 0.1
     eps_angle: float = 0.05
     gate_width: float = 0.1
+    eps_gap2: float = 1.0
 
     def __post_init__(self) -> None:
         if self.form not in FORMS:
             raise ConfigError(f"feature form must be one of {FORMS}, got {self.form!r}")
-        for name in ("t_p", "t_f", "speed_floor", "eps_distance", "eps_angle", "gate_width"):
+        positive = ("t_p", "t_f", "speed_floor", "eps_distance", "eps_angle", "gate_width")
+        for name in (*positive, "eps_gap2"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"feature config {name} must be > 0, got {getattr(self, name)}")
         for name in ("c", "c_p", "c_f"):
@@ -221,7 +230,8 @@ def features_at(
     spread_p = spread_p.unsqueeze(-1)
     mask_p = mask[..., pre]
     near_p = torch.exp(-gap2[..., pre] / spread_p)
-    near_pz = torch.exp(-(gap2[..., pre] - config.c_p * z[..., pre] ** 2) / spread_p)
+    shrink_p = config.c_p * z[..., pre] ** 2
+    near_pz = torch.exp(-_effective_gap2(gap2[..., pre], shrink_p, config) / spread_p)
     phi_p = -torch.where(mask_p, gate * near_p, 0.0).sum(-1)
     phi_pz = -torch.where(mask_p, gate * near_pz, 0.0).sum(-1)
 
@@ -231,10 +241,23 @@ def features_at(
     speed_f = _floor_speed(ctx.neighbour_speed[..., f], config.speed_floor, smooth=False)
     spread_f = (config.t_f * speed_f) ** 2
     near_f = torch.exp(-gap2[..., f] / spread_f)
-    near_fz = torch.exp(-(gap2[..., f] - config.c_f * z[..., f] ** 2) / spread_f)
+    shrink_f = config.c_f * z[..., f] ** 2
+    near_fz = torch.exp(-_effective_gap2(gap2[..., f], shrink_f, config) / spread_f)
     phi_f = -torch.where(mask[..., f], h2 * near_f, 0.0)
     phi_fz = -torch.where(mask[..., f], h2 * near_fz, 0.0)
     return torch.stack([phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz], dim=-1)
+
+
+def _effective_gap2(
+    gap2: torch.Tensor, shrink: torch.Tensor, config: FeatureConfig
+) -> torch.Tensor:
+    """gap^2 - c z^2: as written (paper form), or smoothly floored at 0 (smooth form)."""
+    effective = gap2 - shrink
+    if not config.smooth:
+        return effective
+    # softplus with beta = 1/eps returns its input exactly beyond 20 eps: no change at the
+    # usual gaps, and no exp(+large / v^2) overflow when c z^2 exceeds the squared gap.
+    return torch.nn.functional.softplus(effective, beta=1.0 / config.eps_gap2, threshold=20.0)
 
 
 def _signed_lane_distance(x: torch.Tensor, y: torch.Tensor, line: torch.Tensor) -> torch.Tensor:

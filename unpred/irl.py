@@ -349,6 +349,10 @@ class IRLResult:
     standard_errors: (p,) from the observed information in theta (theta_r held fixed), None
     for weights at their bound (listed in at_bound: the bounded estimator has no Gaussian
     error there).
+    covariance: (p, p) the inverse of that observed information over the free weights (the
+    asymptotic covariance of theta); None in the rows and columns of weights at their bound,
+    NaN throughout the free block when the information is singular; empty when no optimum
+    was found.
     gradient_cosine: (p, p) cosine between the features' gradient columns over all
     demonstrations; information_condition: condition number of the information of the free
     weights after scaling it to unit diagonal; collinear: [(i, j, cosine)] pairs above the
@@ -377,6 +381,7 @@ class IRLResult:
     n_regularised_initial: int = 0
     n_not_negative_definite: int = 0
     standard_errors: list[float | None] = field(default_factory=list)
+    covariance: list[list[float | None]] = field(default_factory=list)
     at_bound: list[int] = field(default_factory=list)
     gradient_cosine: list[list[float]] = field(default_factory=list)
     information_condition: float = math.nan
@@ -767,21 +772,29 @@ def _collinearity(
 
 def _standard_errors(
     theta: np.ndarray, hessian: np.ndarray
-) -> tuple[list[float | None], list[int], np.ndarray]:
-    """SEs from the observed information of the free weights; None for weights at 0."""
+) -> tuple[list[float | None], list[int], np.ndarray, list[list[float | None]]]:
+    """SEs and covariance (p, p) from the observed information of the free weights.
+
+    Returns (se, at_bound, information of the free weights, covariance); None for weights at 0.
+    """
     p = len(theta)
     free = np.flatnonzero(theta > 0)
     info = -hessian[:p, :p][np.ix_(free, free)]
     se: list[float | None] = [None] * p
+    covariance: list[list[float | None]] = [[None] * p for _ in range(p)]
     if free.size:
         try:
             cov = np.linalg.inv(info)
             for k, j in enumerate(free):
                 se[j] = float(math.sqrt(cov[k, k])) if cov[k, k] > 0 else math.inf
         except np.linalg.LinAlgError:
+            cov = np.full((free.size, free.size), math.nan)
             for j in free:
                 se[j] = math.inf
-    return se, [int(j) for j in np.flatnonzero(theta <= 0)], info
+        for k, i in enumerate(free):
+            for m, j in enumerate(free):
+                covariance[i][j] = float(cov[k, m])
+    return se, [int(j) for j in np.flatnonzero(theta <= 0)], info, covariance
 
 
 def _initial_direction(config: IRLConfig, p: int) -> np.ndarray:
@@ -1044,7 +1057,7 @@ def _finish(
     theta, ev, hessian, newton_steps = _newton_polish(G, Hs, theta, r, config)
     grad_sum = ev.grad.sum(0).cpu().numpy()
     kkt, kkt_scaled = _kkt(theta, grad_sum, n)
-    se, at_bound, info_free = _standard_errors(theta, hessian)
+    se, at_bound, info_free, covariance = _standard_errors(theta, hessian)
     cos, condition, pairs, warning = _collinearity(G, info_free, config)
     converged = ev.all_ok and kkt_scaled <= config.kkt_tol
     status = "converged" if converged else "not_converged"
@@ -1087,6 +1100,7 @@ def _finish(
         n_regularised_initial=n_reg0,
         n_not_negative_definite=n_not_nd,
         standard_errors=se,
+        covariance=covariance,
         at_bound=at_bound,
         gradient_cosine=cos.tolist(),
         information_condition=condition,

@@ -2,7 +2,7 @@
 # 18-column format and read back through the NGSIM reader like real data.
 name: synthetic
 reader: ngsim
-root: ${paths.data_dir}/synthetic/seed${seed}_effect${data.generator.planted_effect}
+root: ${paths.data_dir}/synthetic/seed${data.generator.seed}_effect${data.generator.planted_effect}
 periods:
   t0: {file: trajectories-t0.txt}
   t1: {file: trajectories-t1.txt}

@@ -1,5 +1,20 @@
-# The rewards learned and compared, as in the paper: each maps a name to its features (SPEC 5).
-# baseline: theta_w in R^5_{>=0}; unpredictability: theta_w+ in R^7_{>=0}.
+# The rewards learned and compared (SPEC 5, 8): each maps a name to its features and the source
+# of the z that phi_pz / phi_fz read (unpred.z_sources): observed | sigma | shuffled | noise.
+# baseline (theta_w in R^5_{>=0}) and unpredictability (theta_w+ in R^7_{>=0}) are the paper's;
+# the others are controls, each compared with both in the results tables. Drop one with
+# e.g. `~reward.models.placebo_noise`.
 models:
-  baseline: [phi_d, phi_v, phi_a, phi_p, phi_f]
-  unpredictability: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
+  baseline:
+    features: [phi_d, phi_v, phi_a, phi_p, phi_f]
+  unpredictability:
+    features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
+    z: observed            # the predictor's recent error (predictor.z.measure)
+  placebo_shuffled:
+    features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
+    z: shuffled            # whole z series given to other neighbours and scenarios
+  placebo_noise:
+    features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
+    z: noise               # independent draws from the distribution of the observed z
+  sigma:
+    features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
+    z: sigma               # the predictor's own predicted standard deviation

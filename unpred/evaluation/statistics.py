@@ -103,11 +103,16 @@ def paired_table(
     return pd.DataFrame(rows)
 
 
-def format_paired_markdown(df, title: str) -> str:
+def format_paired_markdown(
+    df,
+    title: str,
+    difference: str = "MEE_w - MEE_w+",
+    positive: str = "the unpredictability-aware reward is closer to the human",
+) -> str:
     """Markdown of :func:`paired_table`: mean difference, its interval, Wilcoxon p."""
     level = int(round(100 * float(df["confidence"].iloc[0]))) if len(df) else 95
     header = (
-        f"| Highway | # Traj. | mean MEE_w - MEE_w+ (m) | {level} % bootstrap CI | % Imp "
+        f"| Highway | # Traj. | mean {difference} (m) | {level} % bootstrap CI | % Imp "
         "| Wilcoxon p |"
     )
     lines = [f"### {title}", "", header, "|---|---|---|---|---|---|"]
@@ -117,5 +122,64 @@ def format_paired_markdown(df, title: str) -> str:
             f"| {row.dataset} | {row.n} | {row.mean_diff:.3f} | {interval} "
             f"| {row.improvement_pct:.2f} % | {row.wilcoxon_p:.3g} |"
         )
-    lines += ["", "Positive differences: the unpredictability-aware reward is closer to the human."]
+    lines += ["", f"Positive differences: {positive}."]
     return "\n".join(lines) + "\n"
+
+
+def comparison_table(
+    per_dataset: dict[str, dict[str, torch.Tensor]],
+    comparisons: list[tuple[str, str]],
+    *,
+    n_resamples: int = 10_000,
+    confidence: float = 0.95,
+    seed: int = 0,
+):
+    """:func:`paired_table` of each comparison (a, b), stacked with a ``comparison`` column.
+
+    ``per_dataset[label][model]`` is the MEE (n,) of ``model``'s plans; comparison (a, b) pairs
+    d = MEE_a - MEE_b, positive when b's plans are closer to the human. Columns: comparison,
+    better_if_positive (b), worse_if_positive (a), then those of :func:`paired_table`.
+    """
+    import pandas as pd
+
+    frames = []
+    for a, b in comparisons:
+        pairs = {label: (mee[a], mee[b]) for label, mee in per_dataset.items()}
+        df = paired_table(pairs, n_resamples=n_resamples, confidence=confidence, seed=seed)
+        df.insert(0, "comparison", f"{a} - {b}")
+        df.insert(1, "model_a", a)
+        df.insert(2, "model_b", b)
+        frames.append(df)
+    return pd.concat(frames, ignore_index=True)
+
+
+def verdict(df, a: str, b: str) -> str:
+    """One sentence on the pooled comparison (a, b) of :func:`comparison_table`: does b beat a?"""
+    rows = df[(df["model_a"] == a) & (df["model_b"] == b) & (df["dataset"] == POOLED_ROW)]
+    if rows.empty:
+        raise DataError(f"no pooled comparison {a} - {b} in the table")
+    row = rows.iloc[0]
+    level = int(round(100 * float(row["confidence"])))
+    numbers = (
+        f"mean MEE_{a} - MEE_{b} = {row['mean_diff']:.4f} m, {level} % CI "
+        f"[{row['ci_low']:.4f}, {row['ci_high']:.4f}], Wilcoxon p = {row['wilcoxon_p']:.3g}, "
+        f"n = {int(row['n'])}"
+    )
+    if row["ci_low"] > 0:
+        return f"{b} beats {a} significantly ({numbers})."
+    if row["ci_high"] < 0:
+        return f"{a} beats {b} significantly ({numbers})."
+    return f"{b} does not differ significantly from {a} ({numbers})."
+
+
+def format_comparisons_markdown(df, title: str, verdicts: list[str]) -> str:
+    """Markdown of :func:`comparison_table`: one section per comparison, then the verdicts."""
+    parts = [f"## {title}", ""]
+    for _, group in df.groupby("comparison", sort=False):
+        a, b = group["model_a"].iloc[0], group["model_b"].iloc[0]
+        difference = f"MEE_{a} - MEE_{b}"
+        positive = f"{b}'s plans are closer to the human than {a}'s"
+        parts.append(format_paired_markdown(group, difference, difference, positive))
+    if verdicts:
+        parts += ["### Verdicts (pooled)", "", *[f"- {v}" for v in verdicts], ""]
+    return "\n".join(parts)

@@ -9,6 +9,7 @@ import torch
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
+from unpred.errors import ConfigError
 from unpred.pipeline.results import grouped
 from unpred.pipeline.stages import Plans
 
@@ -28,9 +29,20 @@ def mirrored(states: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return out
 
 
+def drawn_plans(plans: Plans, models: list[str] | None) -> dict[str, torch.Tensor]:
+    """The planned states (N, K+1, 3) of ``models`` (all when None), in that order."""
+    if not models:
+        return dict(plans.states)
+    missing = [m for m in models if m not in plans.states]
+    if missing:
+        raise ConfigError(f"figures.models: no reward models {missing} (have {list(plans.states)})")
+    return {m: plans.states[m] for m in models}
+
+
 def write_figures(
     scenes: ScenarioBatch, plans: Plans, out_dir: Path, cfg: dict[str, Any], writer=None
 ) -> list[Path]:
+    """Snapshots and the animation of ``cfg['models']``' plans; state bands of every model."""
     from unpred.evaluation.plots import (
         animate_scenario,
         plot_snapshot,
@@ -41,10 +53,11 @@ def write_figures(
     written = []
     k = scenes.horizon
     steps = [min(k, max(0, round(t / DT))) for t in cfg["snapshot_times_s"]]
+    drawn = drawn_plans(plans, cfg.get("models"))
     indices = chosen_scenarios(scenes, int(cfg["scenarios"]), list(cfg.get("indices") or []))
     for index in indices:
         for step in steps:
-            fig = plot_snapshot(scenes, index, plans.states, step)
+            fig = plot_snapshot(scenes, index, drawn, step)
             if writer is not None:
                 writer.add_figure(f"snapshots/scenario_{index}/t{step * DT:.1f}s", fig, close=False)
             written.append(
@@ -65,8 +78,6 @@ def write_figures(
         written.append(save_figure(fig, out_dir / f"state_bands_{label.replace(' ', '_')}.png"))
     if cfg.get("animate") and indices:
         written.append(
-            animate_scenario(
-                scenes, indices[0], plans.states, out_dir / f"scenario_{indices[0]:04d}.gif"
-            )
+            animate_scenario(scenes, indices[0], drawn, out_dir / f"scenario_{indices[0]:04d}.gif")
         )
     return written

@@ -12,10 +12,10 @@ import torch
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.evaluation.metrics import mean_euclidean_error, table_row, weighted_average_row
+from unpred.pipeline.models import AWARE, BASELINE
 from unpred.pipeline.stages import Plans
 
-BASELINE, AWARE = "baseline", "unpredictability"
-"""The two models of the paper's comparison: MEE_w and MEE_w+."""
+__all__ = ["AWARE", "BASELINE", "grouped", "headline", "mee_per_model", "per_dataset_mee"]
 
 
 def group_label(dataset: str, period: str) -> str:
@@ -39,23 +39,32 @@ def grouped(scenes: ScenarioBatch, values: torch.Tensor) -> OrderedDict[str, tor
     return out
 
 
-def per_dataset_pairs(
+def per_dataset_mee(
     scenes: ScenarioBatch, mee: dict[str, torch.Tensor]
-) -> OrderedDict[str, tuple[torch.Tensor, torch.Tensor]]:
-    """Row label -> (MEE_w, MEE_w+) of the trajectories in that row."""
-    w, wplus = grouped(scenes, mee[BASELINE]), grouped(scenes, mee[AWARE])
-    return OrderedDict((label, (w[label], wplus[label])) for label in w)
+) -> OrderedDict[str, dict[str, torch.Tensor]]:
+    """Row label -> model -> MEE (n,) of the trajectories in that row, models as in ``mee``."""
+    by_model = {model: grouped(scenes, values) for model, values in mee.items()}
+    labels = by_model[BASELINE]
+    return OrderedDict(
+        (label, {model: rows[label] for model, rows in by_model.items()}) for label in labels
+    )
 
 
 def headline(split: str, scenes: ScenarioBatch, mee: dict[str, torch.Tensor]) -> dict[str, float]:
-    """``{split}/mee_w``, ``{split}/mee_wplus``, ``{split}/improvement_pct`` (weighted rows)."""
+    """``{split}/mee_w``, ``{split}/mee_wplus``, ``{split}/improvement_pct`` (weighted rows),
+    and ``{split}/mee/{model}`` (the mean over all trajectories) of every model."""
     if len(scenes) == 0:
         return {}
-    rows = [table_row(label, w, p) for label, (w, p) in per_dataset_pairs(scenes, mee).items()]
+    rows = [
+        table_row(label, by_model[BASELINE], by_model[AWARE])
+        for label, by_model in per_dataset_mee(scenes, mee).items()
+    ]
     average = weighted_average_row(rows)
-    return {
+    out = {
         f"{split}/mee_w": average["mee_w_mean"],
         f"{split}/mee_wplus": average["mee_wplus_mean"],
         f"{split}/improvement_pct": average["improvement_pct"],
         f"{split}/trajectories": float(average["count"]),
     }
+    out.update({f"{split}/mee/{model}": float(values.mean()) for model, values in mee.items()})
+    return out

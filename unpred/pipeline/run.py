@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -18,17 +19,22 @@ import yaml
 from torch.utils.tensorboard import SummaryWriter
 
 from unpred.artefacts import atomic_write_text
+from unpred.data.prepare import PreparedData
 from unpred.errors import ConfigError
 from unpred.pipeline import cache
-from unpred.pipeline.results import AWARE, BASELINE, headline, mee_per_model, per_dataset_pairs
+from unpred.pipeline.models import AWARE, BASELINE, controls, model_specs
+from unpred.pipeline.reports import write_paired, write_weights, zigzag_report
+from unpred.pipeline.results import headline, mee_per_model, per_dataset_mee
 from unpred.pipeline.stages import (
+    FittedReward,
     ScenarioSets,
     data_stage,
     irl_stage,
     plan_stage,
     predictor_stage,
-    z_stage,
+    scenario_sources,
 )
+from unpred.z_sources import OBSERVED
 
 log = logging.getLogger("unpred")
 
@@ -55,22 +61,27 @@ def _lookup(cfg: dict[str, Any], dotted: str) -> Any:
     return node
 
 
-def _check_models(cfg: dict[str, Any]) -> None:
-    models = cfg["reward"]["models"]
-    for needed in (BASELINE, AWARE):
-        if needed not in models:
-            raise ConfigError(f"reward.models must define {needed!r} (has {sorted(models)})")
+@dataclass
+class RunStages:
+    """What the stages of a training run produced (each reused when unchanged)."""
+
+    prepared: PreparedData
+    checkpoint: Path
+    sources: dict[str, ScenarioSets]
+    rewards: dict[str, FittedReward]
 
 
-def _stages(cfg: dict[str, Any], run_dir: Path, writer: SummaryWriter):
+def _stages(cfg: dict[str, Any], run_dir: Path, writer: SummaryWriter) -> RunStages:
+    """Data, predictor, z of every source the models read, IRL."""
     torch.manual_seed(int(cfg["seed"]))
     torch.set_num_threads(int(cfg.get("num_threads", 1)))
-    _check_models(cfg)
+    specs = model_specs(cfg)
     prepared = data_stage(cfg)
     checkpoint = predictor_stage(cfg, prepared, run_dir)
-    scenes = z_stage(cfg, prepared, checkpoint, run_dir)
-    rewards = irl_stage(cfg, scenes, run_dir, writer)
-    return scenes, rewards
+    needed = [spec.scenes_source for spec in specs.values()]
+    sources = scenario_sources(cfg, prepared, checkpoint, run_dir, needed)
+    rewards = irl_stage(cfg, sources, run_dir, writer)
+    return RunStages(prepared, checkpoint, sources, rewards)
 
 
 def _irl_metrics(rewards) -> dict[str, float]:
@@ -83,10 +94,11 @@ def _irl_metrics(rewards) -> dict[str, float]:
     return metrics
 
 
-def _split_metrics(cfg, scenes: ScenarioSets, rewards, split: str, run_dir: Path):
-    plans = plan_stage(cfg, scenes, rewards, split, run_dir)
-    mee = mee_per_model(scenes[split], plans)
-    return plans, mee, headline(split, scenes[split], mee)
+def _split_metrics(cfg, sources: dict[str, ScenarioSets], rewards, split: str, run_dir: Path):
+    plans = plan_stage(cfg, sources, rewards, split, run_dir)
+    scenes = sources[OBSERVED][split]
+    mee = mee_per_model(scenes, plans)
+    return plans, mee, headline(split, scenes, mee)
 
 
 def train(cfg: dict[str, Any]) -> float:
@@ -97,9 +109,11 @@ def train(cfg: dict[str, Any]) -> float:
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / RUN_CONFIG, yaml.safe_dump(cfg, sort_keys=False))
     with SummaryWriter(str(run_dir / "tensorboard")) as writer:
-        scenes, rewards = _stages(cfg, run_dir, writer)
-        _, _, metrics = _split_metrics(cfg, scenes, rewards, "train", run_dir)
+        stages = _stages(cfg, run_dir, writer)
+        sources, rewards = stages.sources, stages.rewards
+        _, _, metrics = _split_metrics(cfg, sources, rewards, "train", run_dir)
         metrics.update(_irl_metrics(rewards))
+        metrics.update(write_weights(rewards, run_dir / "results", cfg))
         for key, value in metrics.items():
             if value is not None:
                 writer.add_scalar(key, value, 0)
@@ -123,8 +137,7 @@ def load_run_config(run_dir: Path) -> dict[str, Any]:
 
 
 def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
-    """Plan every requested split of a training run under both rewards; tables and figures."""
-    from unpred.evaluation.tables import format_console, results_table, write_table
+    """Plan every requested split of a training run under every reward; tables and figures."""
     from unpred.pipeline.figures import write_figures
 
     start = time.perf_counter()
@@ -132,31 +145,19 @@ def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
     run_dir = Path(eval_cfg["run_dir"])
     cfg = load_run_config(run_dir)
     metrics: dict[str, float] = {}
-    tables = {}
+    texts: list[str] = []
     with SummaryWriter(str(run_dir / "tensorboard")) as writer:
-        scenes, rewards = _stages(cfg, run_dir, writer)
+        stages = _stages(cfg, run_dir, writer)
+        scenes = stages.sources[OBSERVED]
+        metrics.update(write_weights(stages.rewards, run_dir / "results", cfg))
         plans_by_split = {}
         for split in eval_cfg["splits"]:
-            if split not in scenes.splits:
-                raise ConfigError(f"splits: unknown split {split!r}; expected train, val or test")
-            plans, mee, numbers = _split_metrics(cfg, scenes, rewards, split, run_dir)
+            plans, numbers, text = _tabulate(
+                cfg, eval_cfg, stages.sources, stages.rewards, split, run_dir, "", writer
+            )
             plans_by_split[split] = plans
             metrics.update(numbers)
-            if len(scenes[split]) == 0:
-                log.warning("no %s lane changes: no table", split)
-                continue
-            pairs = per_dataset_pairs(scenes[split], mee)
-            table = results_table(pairs)
-            title = (
-                f"Table {'I' if split == 'train' else 'II'}: MEE on the {split} lane changes (m)"
-            )
-            paths = write_table(table, run_dir / "results" / f"table_{split}", title)
-            stem = run_dir / "results" / f"paired_{split}"
-            paired_metrics, paired_text = _write_paired(pairs, stem, split, eval_cfg, cfg)
-            metrics.update(paired_metrics)
-            tables[split] = (format_console(table, title) + "\n" + paired_text, paths)
-        for key, value in metrics.items():
-            writer.add_scalar(key, value, 0)
+            texts.append(text)
         figure_split = eval_cfg["figures"]["split"]
         if figure_split in plans_by_split and len(scenes[figure_split]):
             figures = write_figures(
@@ -167,6 +168,27 @@ def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
                 writer,
             )
             log.info("figures: %s", ", ".join(str(p) for p in figures))
+        if (eval_cfg.get("zigzag") or {}).get("enabled"):
+            tracks = stages.prepared.load_tracks()
+            metrics.update(
+                zigzag_report(
+                    eval_cfg["zigzag"],
+                    cfg,
+                    scenes,
+                    tracks,
+                    stages.checkpoint,
+                    stages.rewards,
+                    run_dir,
+                    writer,
+                )  # fmt: skip
+            )
+        transfer = eval_cfg.get("transfer") or {}
+        if transfer.get("data"):
+            numbers, text = _transfer(transfer, eval_cfg, cfg, stages, run_dir, writer)
+            metrics.update(numbers)
+            texts.append(text)
+        for key, value in metrics.items():
+            writer.add_scalar(key, value, 0)
         all_metrics = cache.update_metrics(run_dir, metrics)
         hparams = {k: _lookup(cfg, k) for k in HPARAM_KEYS}
         writer.add_hparams(
@@ -178,35 +200,69 @@ def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
             },
             run_name=".",
         )
-    for text, paths in tables.values():
-        print(text)
-        log.info("table written to %s", ", ".join(str(p) for p in paths.values()))
+    print("\n".join(texts))
     _summary("evaluate", run_dir, all_metrics, time.perf_counter() - start)
     return all_metrics
 
 
-def _write_paired(pairs, stem: Path, split: str, eval_cfg, cfg) -> tuple[dict[str, float], str]:
-    """Paired bootstrap/Wilcoxon table of a split; its pooled row as metrics, and its text."""
-    from unpred.evaluation.statistics import format_paired_markdown, paired_table
+def _tabulate(
+    cfg: dict[str, Any],
+    eval_cfg: dict[str, Any],
+    sources: dict[str, ScenarioSets],
+    rewards: dict[str, FittedReward],
+    split: str,
+    out_dir: Path,
+    where: str,
+    writer=None,
+):
+    """Plans, Table I/II and paired statistics of one split, in ``out_dir/results``.
 
-    stats = eval_cfg["statistics"]
-    df = paired_table(
-        pairs,
-        n_resamples=int(stats["n_resamples"]),
-        confidence=float(stats["confidence"]),
-        seed=int(cfg["seed"]),
-    )
-    text = format_paired_markdown(df, f"Paired MEE differences on the {split} lane changes")
-    atomic_write_text(stem.with_suffix(".md"), text)
-    atomic_write_text(stem.with_suffix(".csv"), df.to_csv(index=False))
-    pooled = df.iloc[-1]
-    metrics = {
-        f"{split}/diff_mean": float(pooled["mean_diff"]),
-        f"{split}/diff_ci_low": float(pooled["ci_low"]),
-        f"{split}/diff_ci_high": float(pooled["ci_high"]),
-        f"{split}/wilcoxon_p": float(pooled["wilcoxon_p"]),
-    }
-    return metrics, text
+    ``where`` qualifies the titles (e.g. " of ngsim_i80, rewards learned on synthetic").
+    Returns (plans, metrics keyed ``{split}/...``, the console text).
+    """
+    from unpred.evaluation.tables import format_console, results_table, write_table
+
+    scenes = sources[OBSERVED]
+    if split not in scenes.splits:
+        raise ConfigError(f"splits: unknown split {split!r}; expected train, val or test")
+    plans, mee, metrics = _split_metrics(cfg, sources, rewards, split, out_dir)
+    if len(scenes[split]) == 0:
+        log.warning("no %s lane changes%s: no table", split, where)
+        return plans, metrics, ""
+    models = [BASELINE, AWARE, *controls(model_specs(cfg))]
+    per_dataset = per_dataset_mee(scenes[split], mee)
+    table = results_table(per_dataset, models)
+    number = "I" if split == "train" else "II"
+    title = f"Table {number}: MEE on the {split} lane changes{where} (m)"
+    paths = write_table(table, out_dir / "results" / f"table_{split}", title)
+    log.info("table written to %s", ", ".join(str(p) for p in paths.values()))
+    stem = out_dir / "results" / f"paired_{split}"
+    paired_metrics, paired_text = write_paired(per_dataset, models, stem, split, eval_cfg, cfg)
+    metrics.update(paired_metrics)
+    return plans, metrics, format_console(table, title) + "\n" + paired_text
+
+
+def _transfer(transfer, eval_cfg, cfg, stages: RunStages, run_dir: Path, writer):
+    """The run's rewards on another dataset (:mod:`unpred.pipeline.transfer`)."""
+    from unpred.pipeline.transfer import transfer_data_config, transfer_dir
+
+    target = dict(cfg)
+    target["data"] = transfer_data_config(transfer["data"], transfer.get("overrides"), cfg)
+    prepared = data_stage(target)
+    out_dir = transfer_dir(run_dir, target["data"], prepared.fingerprint)
+    needed = [spec.scenes_source for spec in model_specs(cfg).values()]
+    sources = scenario_sources(target, prepared, stages.checkpoint, out_dir, needed)
+    where = f" of {target['data']['name']}, rewards learned on {cfg['data']['name']}"
+    metrics, texts = {}, []
+    for split in transfer.get("splits") or ["test"]:
+        _, numbers, text = _tabulate(
+            target, eval_cfg, sources, stages.rewards, split, out_dir, where, writer
+        )
+        label = out_dir.name
+        metrics.update({f"transfer/{label}/{k}": v for k, v in numbers.items()})
+        texts.append(text)
+    log.info("transfer results in %s", out_dir / "results")
+    return metrics, "\n".join(texts)
 
 
 def _summary(job: str, run_dir: Path, metrics: dict[str, float], seconds: float) -> None:

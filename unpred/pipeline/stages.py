@@ -6,10 +6,14 @@ needs together with its fingerprint. Run-folder layout::
 
     run_dir/
       predictor/          checkpoints, TensorBoard of training, evaluation.json
-      z/                  scenarios-{split}.pt: scenario batches with z filled in
-      irl/                {model}.json: theta, feature config, normaliser, IRL result
-      plans/              plans-{split}.pt: planned states/actions of every model
+      z/                  scenarios-{split}.pt: scenario batches with z filled in;
+                          sigma/scenarios-{split}.pt: the same with the sigma measure
+      irl/                {model}.json: theta, feature config, normaliser, IRL result;
+                          {model}-bootstrap.json: the bootstrap of theta (irl_bootstrap)
+      plans/              {model}-{split}.pt: planned states/actions of one model
       tensorboard/        IRL and evaluation scalars, figures, hparams
+      results/            tables, paired comparisons, weights, zig-zag (unpred.pipeline.reports)
+      transfer/           another dataset's z, plans and tables (unpred.pipeline.transfer)
       metrics.json        headline numbers (what sweeps aggregate)
 """
 
@@ -36,9 +40,19 @@ from unpred.data.scenarios import ScenarioBatch
 from unpred.data.splits import SPLITS
 from unpred.dynamics import rollout
 from unpred.errors import ConfigError
-from unpred.features import FeatureConfig, FeatureNormaliser, compute_features, feature_indices
+from unpred.features import FeatureConfig, FeatureNormaliser, compute_features
 from unpred.pipeline.cache import read_json_artefact, record, write_json_artefact
+from unpred.pipeline.models import model_specs
 from unpred.reward import LinearReward
+from unpred.z_sources import (
+    LABELS,
+    OBSERVED,
+    SIGMA,
+    erratic_labels,
+    labelled_z,
+    placebo_rng,
+    placebo_z,
+)
 
 log = logging.getLogger("unpred.pipeline")
 
@@ -87,17 +101,29 @@ class ScenarioSets:
 
 
 def z_stage(
-    cfg: dict[str, Any], prepared: PreparedData, checkpoint: Path, run_dir: Path
+    cfg: dict[str, Any],
+    prepared: PreparedData,
+    checkpoint: Path,
+    run_dir: Path,
+    measure: str | None = None,
 ) -> ScenarioSets:
-    """Scenarios of every split with the unpredictability z of each neighbour at each step."""
+    """Scenarios of every split with the unpredictability z of each neighbour at each step.
+
+    ``measure`` overrides ``predictor.z.measure`` (the sigma source); its scenarios are kept
+    in ``z/<measure>/``.
+    """
     zcfg = dict(cfg["predictor"]["z"])
+    out_dir = run_dir / "z"
+    if measure is not None and measure != zcfg.get("measure", "error"):
+        zcfg["measure"] = measure
+        out_dir = out_dir / measure
     fp = fingerprint(
         {k: v for k, v in zcfg.items() if k not in _Z_RUNTIME_KEYS},
         parents=[prepared.fingerprint, file_digest(checkpoint)],
     )
-    paths = {split: run_dir / "z" / f"scenarios-{split}.pt" for split in SPLITS}
+    paths = {split: out_dir / f"scenarios-{split}.pt" for split in SPLITS}
     if all(stored_fingerprint(p) == fp for p in paths.values()):
-        record("z", "reused", run_dir / "z")
+        record(_z_label(zcfg), "reused", out_dir)
         return ScenarioSets({s: ScenarioBatch.load(p, fp)[0] for s, p in paths.items()}, fp)
 
     from unpred.predictor.checkpoint import load_predictor
@@ -108,7 +134,7 @@ def z_stage(
     model = load_predictor(checkpoint, map_location=config.torch_device())
     index = TrackIndex(prepared.load_tracks())
     splits, reports = {}, {}
-    for split in tqdm(SPLITS, desc="unpredictability z", leave=False):
+    for split in tqdm(SPLITS, desc=f"unpredictability z ({config.measure})", leave=False):
         scenes = prepared.load_scenarios(split)
         if len(scenes):
             z, reports[split] = compute_z(model, index, scenes, config)
@@ -117,9 +143,55 @@ def z_stage(
         scenes.save(paths[split], fp)
         splits[split] = scenes
     # Queries, de-duplication and the neighbours without a full history (z = 0), per split.
-    write_json_artefact(run_dir / "z" / "report.json", fp, {"splits": reports})
-    record("z", "computed", run_dir / "z")
+    write_json_artefact(out_dir / "report.json", fp, {"splits": reports})
+    record(_z_label(zcfg), "computed", out_dir)
     return ScenarioSets(splits, fp)
+
+
+def _z_label(zcfg: dict[str, Any]) -> str:
+    return "z" if zcfg.get("measure", "error") == "error" else f"z/{zcfg['measure']}"
+
+
+def scenario_sources(
+    cfg: dict[str, Any],
+    prepared: PreparedData,
+    checkpoint: Path,
+    run_dir: Path,
+    sources: list[str] | tuple[str, ...],
+) -> dict[str, ScenarioSets]:
+    """The scenarios of every split for each z source in ``sources`` (unpred.z_sources).
+
+    ``observed`` and ``sigma`` come from the predictor (stored in the run folder); ``labels``
+    from the synthetic world's erratic labels (``reward.label_z_m``); the placebos are seeded
+    transforms of the observed z, recomputed on the fly (they cost
+    milliseconds) and fingerprinted by the observed z and the seed.
+    """
+    observed = z_stage(cfg, prepared, checkpoint, run_dir)
+    out = {OBSERVED: observed}
+    for source in dict.fromkeys(sources):
+        if source in out:
+            continue
+        if source == SIGMA:
+            out[source] = z_stage(cfg, prepared, checkpoint, run_dir, measure="sigma")
+            continue
+        if source == LABELS:
+            value = float(cfg["reward"].get("label_z_m", 0.2))
+            erratic = erratic_labels(cfg["data"]["root"], cfg["data"]["periods"])
+            splits = {
+                split: scenes.with_z(labelled_z(scenes, erratic, value))
+                for split, scenes in observed.splits.items()
+            }
+            fp = fingerprint({"z": source, "value": value}, parents=[observed.fingerprint])
+            out[source] = ScenarioSets(splits, fp)
+            continue
+        seed = int(cfg["seed"])
+        splits = {
+            split: scenes.with_z(placebo_z(scenes, source, placebo_rng(seed, split, source)))
+            for split, scenes in observed.splits.items()
+        }
+        fp = fingerprint({"z": source, "seed": seed}, parents=[observed.fingerprint])
+        out[source] = ScenarioSets(splits, fp)
+    return out
 
 
 # --- IRL -----------------------------------------------------------------------------------
@@ -133,6 +205,7 @@ class FittedReward:
     reward: LinearReward
     result: dict[str, Any]
     fingerprint: str
+    bootstrap: dict[str, Any] | None = None  # BootstrapResult.to_dict() of theta
 
 
 def feature_config(cfg: dict[str, Any]) -> FeatureConfig:
@@ -147,22 +220,25 @@ def fit_normaliser(train: ScenarioBatch, config: FeatureConfig) -> FeatureNormal
 
 
 def irl_stage(
-    cfg: dict[str, Any], scenes: ScenarioSets, run_dir: Path, writer=None
+    cfg: dict[str, Any], sources: dict[str, ScenarioSets], run_dir: Path, writer=None
 ) -> dict[str, FittedReward]:
-    """theta of every reward model of ``cfg['reward']['models']``, learned on the train split."""
+    """theta of every reward model of ``cfg['reward']['models']``, learned on the train split.
+
+    ``sources``: the scenarios of each z source the models read (:func:`scenario_sources`).
+    Each source gets its own feature normaliser (phi_pz / phi_fz depend on z).
+    """
     from unpred.derivatives import feature_derivatives
     from unpred.irl import IRLConfig, fit_irl
 
     device = torch_device(cfg)
     config = feature_config(cfg)
-    train = scenes["train"]
-    if len(train) == 0:
+    if len(sources[OBSERVED]["train"]) == 0:
         raise ConfigError("no training lane changes: nothing to learn a reward from")
     fitted: dict[str, FittedReward] = {}
-    normaliser = None
-    for name, features in cfg["reward"]["models"].items():
-        features = tuple(features)
-        feature_indices(features)  # unknown names fail here, before any work
+    normalisers: dict[str, FeatureNormaliser] = {}
+    for name, spec in model_specs(cfg).items():
+        features, scenes = spec.features, sources[spec.scenes_source]
+        train = scenes["train"]
         fp = fingerprint(
             {"features": config.to_dict(), "model": features, "irl": cfg["irl"]},
             parents=[scenes.fingerprint],
@@ -173,9 +249,11 @@ def irl_stage(
             record(f"irl/{name}", "reused", path)
             reward = LinearReward.from_dict(cached["reward"])
             fitted[name] = FittedReward(name, reward, cached["result"], fp)
+            fitted[name].bootstrap = _bootstrap(cfg, fitted[name], train, run_dir)
             continue
-        if normaliser is None:
-            normaliser = fit_normaliser(train, config)
+        if spec.scenes_source not in normalisers:
+            normalisers[spec.scenes_source] = fit_normaliser(train, config)
+        normaliser = normalisers[spec.scenes_source]
         demos = train.to(device)
         G, Hs = feature_derivatives(demos, demos.ego_actions, config, normaliser, features)
         bar = tqdm(desc=f"IRL {name}", unit="it", leave=False)
@@ -190,7 +268,6 @@ def irl_stage(
 
         result = fit_irl(G, Hs, IRLConfig.from_mapping(cfg["irl"]), features, on_iteration)
         bar.close()
-        del G, Hs
         log.info("IRL %s: %s; theta = %s", name, result.message, result.theta)
         if result.status in ("unbounded_in_scale", "no_demonstrations"):
             raise ConfigError(f"IRL for reward {name!r} failed: {result.message}")
@@ -198,7 +275,67 @@ def irl_stage(
         write_json_artefact(path, fp, {"reward": reward.to_dict(), "result": result.to_dict()})
         record(f"irl/{name}", "computed", path)
         fitted[name] = FittedReward(name, reward, result.to_dict(), fp)
+        fitted[name].bootstrap = _bootstrap(cfg, fitted[name], train, run_dir, (G, Hs))
+        del G, Hs
     return fitted
+
+
+def _bootstrap(
+    cfg: dict[str, Any],
+    fitted: FittedReward,
+    train: ScenarioBatch,
+    run_dir: Path,
+    derivatives: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> dict[str, Any] | None:
+    """The bootstrap of theta over the demonstrations (``irl_bootstrap``), cached on its own.
+
+    Its settings do not enter the IRL fingerprint, so changing them reruns the bootstrap only
+    (recomputing the derivatives when the IRL itself was reused).
+    """
+    from unpred.irl import IRLConfig, IRLResult
+    from unpred.irl_uncertainty import bootstrap_theta, linearised_bootstrap
+
+    options = dict(cfg.get("irl_bootstrap") or {})
+    method, resamples = options.get("method", "linearised"), int(options.get("resamples", 0))
+    if resamples == 0 or fitted.result["status"] not in ("converged", "regularised"):
+        return None
+    if method not in ("linearised", "refit"):
+        raise ConfigError(f"irl_bootstrap.method={method!r}; expected linearised or refit")
+    fp = fingerprint({"bootstrap": options, "seed": int(cfg["seed"])}, parents=[fitted.fingerprint])
+    path = run_dir / "irl" / f"{fitted.name}-bootstrap.json"
+    cached = read_json_artefact(path, fp)
+    if cached is not None:
+        record(f"irl/{fitted.name}/bootstrap", "reused", path)
+        return cached["bootstrap"]
+    if derivatives is None:
+        from unpred.derivatives import feature_derivatives
+
+        demos = train.to(torch_device(cfg))
+        reward = fitted.reward
+        derivatives = feature_derivatives(
+            demos, demos.ego_actions, reward.config, reward.normaliser, reward.features
+        )
+    G, Hs = derivatives
+    result = IRLResult(**fitted.result)
+    common = dict(
+        n_resamples=resamples,
+        seed=int(cfg["seed"]),
+        confidence=float(options.get("confidence", 0.95)),
+    )
+    if method == "linearised":
+        boot = linearised_bootstrap(G, Hs, result, **common)
+    else:
+        keep = torch.ones(G.shape[0], dtype=torch.bool)
+        keep[[int(e["index"]) for e in result.excluded]] = False
+        irl_config = IRLConfig.from_mapping(cfg["irl"])
+        boot = bootstrap_theta(
+            G[keep.to(G.device)], Hs[keep.to(G.device)], irl_config, result.feature_names,
+            result.theta, **common,
+        )  # fmt: skip
+    out = boot.to_dict()
+    write_json_artefact(path, fp, {"bootstrap": out})
+    record(f"irl/{fitted.name}/bootstrap", "computed", path)
+    return out
 
 
 # --- plans ---------------------------------------------------------------------------------
@@ -215,50 +352,63 @@ class Plans:
 
 def plan_stage(
     cfg: dict[str, Any],
-    scenes: ScenarioSets,
+    sources: dict[str, ScenarioSets],
     rewards: dict[str, FittedReward],
     split: str,
     run_dir: Path,
 ) -> Plans:
-    """The optimal trajectory of every scenario of ``split`` under every learned reward."""
+    """The optimal trajectory of every scenario of ``split`` under every learned reward.
+
+    Each model plans on the scenarios of its own z source and is cached on its own, so adding
+    a control model leaves the other plans in place.
+    """
+    specs = model_specs(cfg)
+    tensors: dict[str, torch.Tensor] = {}
+    for name, fitted in rewards.items():
+        scenes = sources[specs[name].scenes_source]
+        for key, value in _model_plans(cfg, scenes, fitted, split, run_dir).items():
+            tensors[f"{name}/{key}"] = value
+    return _plans_from_tensors(tensors, rewards)
+
+
+def _model_plans(
+    cfg: dict[str, Any], scenes: ScenarioSets, fitted: FittedReward, split: str, run_dir: Path
+) -> dict[str, torch.Tensor]:
+    """states (N, K+1, 3), actions (N, K, 2), converged (N,) of one model on one split."""
     from unpred.planner import PlannerConfig, plan
 
     planner_cfg = {k: v for k, v in cfg["planner"].items() if k != "_target_"}
     fp = fingerprint(
         {"planner": planner_cfg, "split": split},
-        parents=[scenes.fingerprint, *(rewards[m].fingerprint for m in sorted(rewards))],
+        parents=[scenes.fingerprint, fitted.fingerprint],
     )
-    path = run_dir / "plans" / f"plans-{split}.pt"
+    path = run_dir / "plans" / f"{fitted.name}-{split}.pt"
+    label = f"plans/{fitted.name}/{split}"
     if stored_fingerprint(path) == fp:
         tensors, _, _ = load_tensors(path, fp)
-        record(f"plans/{split}", "reused", path)
-        return _plans_from_tensors(tensors, rewards)
-
-    device = torch_device(cfg)
-    batch = scenes[split].to(device)
-    config = PlannerConfig(**planner_cfg)
-    tensors: dict[str, torch.Tensor] = {}
-    for name, fitted in tqdm(rewards.items(), desc=f"planning {split}", leave=False):
-        if len(batch):
-            # theta and the normaliser follow the actions' device inside the reward.
-            out = plan(batch, fitted.reward, config)
-            n_bad = int((~out.converged).sum())
-            if n_bad:
-                log.warning(
-                    "%s on %s: %d of %d plans did not converge", name, split, n_bad, len(batch)
-                )
-            states, actions, converged = out.states, out.actions, out.converged
-        else:
-            k = batch.horizon
-            states = torch.zeros(0, k + 1, 3, dtype=torch.float64)
-            actions = torch.zeros(0, k, 2, dtype=torch.float64)
-            converged = torch.zeros(0, dtype=torch.bool)
-        tensors[f"{name}/states"] = states
-        tensors[f"{name}/actions"] = actions
-        tensors[f"{name}/converged"] = converged
-    save_tensors(path, tensors, {"models": list(rewards)}, fp)
-    record(f"plans/{split}", "computed", path)
-    return _plans_from_tensors(tensors, rewards)
+        record(label, "reused", path)
+        return tensors
+    batch = scenes[split].to(torch_device(cfg))
+    if len(batch):
+        # theta and the normaliser follow the actions' device inside the reward.
+        out = plan(batch, fitted.reward, PlannerConfig(**planner_cfg))
+        n_bad = int((~out.converged).sum())
+        if n_bad:
+            log.warning(
+                "%s on %s: %d of %d plans did not converge", fitted.name, split, n_bad, len(batch)
+            )
+        tensors = {"states": out.states, "actions": out.actions, "converged": out.converged}
+    else:
+        k = batch.horizon
+        tensors = {
+            "states": torch.zeros(0, k + 1, 3, dtype=torch.float64),
+            "actions": torch.zeros(0, k, 2, dtype=torch.float64),
+            "converged": torch.zeros(0, dtype=torch.bool),
+        }
+    tensors = {k: v.cpu() for k, v in tensors.items()}
+    save_tensors(path, tensors, {"model": fitted.name}, fp)
+    record(label, "computed", path)
+    return tensors
 
 
 def _plans_from_tensors(tensors: dict[str, torch.Tensor], rewards) -> Plans:

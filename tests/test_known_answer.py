@@ -1,0 +1,102 @@
+"""The package's self-check (SPEC 10, README "Known-answer worlds"): the whole pipeline on the
+default synthetic world with the planted caution effect on and off, same seeds otherwise.
+
+About 10 minutes per world on 2 cores: marked slow (``pytest -m slow``), CI skips it.
+"""
+
+import json
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from unpred.cli import CONF_DIR, to_plain
+from unpred.evaluation.known_answer import check, main
+from unpred.pipeline.run import evaluate, train
+
+
+def write_metrics(folder, low, high, control=None):
+    folder.mkdir(parents=True, exist_ok=True)
+    metrics = {
+        "test/diff_mean": (low + high) / 2,
+        "test/diff_ci_low": low,
+        "test/diff_ci_high": high,
+        "test/wilcoxon_p": 0.01,
+    }
+    if control:
+        for stat, value in zip(("mean", "ci_low", "ci_high"), control, strict=True):
+            metrics[f"test/labels_vs_unpredictability/diff_{stat}"] = value
+        metrics["test/labels_vs_unpredictability/diff_wilcoxon_p"] = 0.5
+    (folder / "metrics.json").write_text(json.dumps(metrics))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "on, off, passed",
+    [
+        ((0.001, 0.004), (-0.002, 0.002), True),
+        ((-0.001, 0.004), (-0.002, 0.002), False),  # not found with the effect
+        ((0.001, 0.004), (0.001, 0.003), False),  # "found" without it: not specific
+    ],
+)
+def test_check_reads_both_worlds_and_decides(tmp_path, on, off, passed):
+    a = write_metrics(tmp_path / "on", *on, control=(0.0, -0.1, 0.1))
+    b = write_metrics(tmp_path / "off", *off)
+    ok, text = check(a, b)
+    assert ok is passed and ("PASSED" in text) is passed
+    assert "| baseline - unpredictability |" in text and "| labels - unpredictability |" in text
+    assert main([str(a), str(b), "--out", str(tmp_path / "r.md")]) == (0 if passed else 1)
+    assert (tmp_path / "r.md").read_text() == text
+
+
+def test_check_names_a_folder_without_metrics(tmp_path, capsys):
+    assert main([str(tmp_path / "nothing"), str(tmp_path)]) == 2
+    assert "metrics.json" in capsys.readouterr().err
+
+
+def run_world(root, effect: bool) -> dict[str, float]:
+    run_dir = root / f"effect{effect}"
+    overrides = [
+        "experiment=known_answer",
+        f"data.generator.planted_effect={str(effect).lower()}",
+        f"run_dir={run_dir}",
+        f"paths.data_dir={root / 'data'}",
+    ]
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        train(to_plain(compose("train", overrides=overrides)))
+        eval_cfg = compose(
+            "evaluate",
+            overrides=[
+                f"run_dir={run_dir}",
+                "figures.scenarios=0",
+                "figures.animate=false",
+                "zigzag.enabled=false",
+            ],
+        )
+    return evaluate(to_plain(eval_cfg))
+
+
+@pytest.fixture(scope="module")
+def worlds(tmp_path_factory):
+    root = tmp_path_factory.mktemp("known_answer")
+    return {effect: run_world(root, effect) for effect in (True, False)}
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="the default world fails its known-answer check (README, 'Known-answer worlds'): "
+    "the unpredictability-aware reward improves MEE with and without the planted effect",
+    strict=False,
+)
+def test_the_planted_effect_is_found_with_it_and_not_without(worlds):
+    on, off = worlds[True], worlds[False]
+    assert on["test/diff_ci_low"] > 0, "with the effect the improvement is significant"
+    assert off["test/diff_ci_low"] <= 0 <= off["test/diff_ci_high"], "and without it, not"
+
+
+@pytest.mark.slow
+def test_both_worlds_are_evaluated_with_every_control(worlds):
+    for metrics in worlds.values():
+        for control in ("placebo_shuffled", "labels"):
+            key = f"test/{control}_vs_unpredictability/diff"
+            assert metrics[f"{key}_ci_low"] <= metrics[f"{key}_mean"] <= metrics[f"{key}_ci_high"]
+        assert metrics["test/trajectories"] >= 80

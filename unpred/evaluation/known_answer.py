@@ -1,0 +1,112 @@
+"""The known-answer check (SPEC 10): the same pipeline on the synthetic world with the planted
+caution effect on and off; the unpredictability-aware reward must improve the fit
+significantly with it, and not without it.
+
+    python -m unpred.evaluation.known_answer outputs/synthetic/known_answer_effectTrue \\
+        outputs/synthetic/known_answer_effectFalse [--split test] [--out self_check.md]
+
+reads the two evaluated run folders' ``metrics.json`` and prints, per comparison of
+``paired_{split}`` (pooled), the mean MEE difference with its bootstrap interval and Wilcoxon
+p on both worlds, then the verdict. Exit status 0 when the check passes, 1 when it fails,
+2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from unpred.artefacts import atomic_write_text
+from unpred.errors import DataError
+from unpred.pipeline.models import AWARE, BASELINE
+
+
+def _metrics(run_dir: Path) -> dict[str, float]:
+    path = Path(run_dir) / "metrics.json"
+    if not path.is_file():
+        raise DataError("no metrics.json: run train.py and evaluate.py on it first", file=path)
+    return json.loads(path.read_text())
+
+
+def _comparisons(metrics: dict[str, float], split: str) -> dict[tuple[str, str], dict]:
+    """(a, b) -> {mean, low, high, p} of every pooled paired comparison of ``split``."""
+    out = {}
+    main = f"{split}/diff"
+    if f"{main}_mean" in metrics:
+        out[(BASELINE, AWARE)] = {
+            "mean": metrics[f"{main}_mean"],
+            "low": metrics[f"{main}_ci_low"],
+            "high": metrics[f"{main}_ci_high"],
+            "p": metrics[f"{split}/wilcoxon_p"],
+        }
+    for key in metrics:
+        if key.startswith(f"{split}/") and key.endswith("/diff_mean") and "_vs_" in key:
+            pair = key[len(split) + 1 : -len("/diff_mean")]
+            a, b = pair.split("_vs_", 1)
+            stem = f"{split}/{pair}/diff"
+            out[(a, b)] = {
+                "mean": metrics[f"{stem}_mean"],
+                "low": metrics[f"{stem}_ci_low"],
+                "high": metrics[f"{stem}_ci_high"],
+                "p": metrics[f"{stem}_wilcoxon_p"],
+            }
+    return out
+
+
+def _cell(c: dict | None) -> str:
+    if c is None:
+        return "–"
+    return f"{c['mean']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], p = {c['p']:.2g}"
+
+
+def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
+    """(passed, Markdown report) of the known-answer check on two evaluated run folders."""
+    on, off = _comparisons(_metrics(on_dir), split), _comparisons(_metrics(off_dir), split)
+    main = (BASELINE, AWARE)
+    for name, table, where in (("effect on", on, on_dir), ("effect off", off, off_dir)):
+        if main not in table:
+            raise DataError(f"no paired {split} statistics ({name}): run evaluate.py", file=where)
+    found = on[main]["low"] > 0
+    absent = off[main]["low"] <= 0 <= off[main]["high"]
+    lines = [
+        f"### Known-answer check ({split} lane changes, pooled)",
+        "",
+        "| mean MEE_a - MEE_b (m) [95 % CI], Wilcoxon p | planted effect on | effect off |",
+        "|---|---|---|",
+    ]
+    for pair in dict.fromkeys([*on, *off]):
+        lines.append(f"| {pair[0]} - {pair[1]} | {_cell(on.get(pair))} | {_cell(off.get(pair))} |")
+    lines += [
+        "",
+        f"- with the effect, the improvement of {AWARE} over {BASELINE} is "
+        + ("significant (interval above 0)." if found else "not significant."),
+        "- without it, its interval " + ("contains 0." if absent else "does not contain 0."),
+        f"- check: {'PASSED' if found and absent else 'FAILED'}.",
+        "",
+    ]
+    return found and absent and not math.isnan(on[main]["low"]), "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("effect_on", type=Path, help="run folder of the world with the effect")
+    parser.add_argument("effect_off", type=Path, help="run folder of the world without it")
+    parser.add_argument("--split", default="test")
+    parser.add_argument("--out", type=Path, default=None, help="also write the report here")
+    args = parser.parse_args(argv)
+    try:
+        passed, text = check(args.effect_on, args.effect_off, args.split)
+    except DataError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(text)
+    if args.out is not None:
+        atomic_write_text(args.out, text)
+    return 0 if passed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

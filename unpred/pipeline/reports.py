@@ -1,0 +1,140 @@
+"""The reports of a run beyond Tables I/II: learned weights with their intervals, the paired
+comparisons of every reward, and the zig-zag experiment."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+from unpred.artefacts import atomic_write_text
+from unpred.pipeline.models import AWARE, BASELINE
+from unpred.pipeline.stages import FittedReward, ScenarioSets
+
+log = logging.getLogger("unpred")
+
+
+def write_weights(rewards: dict[str, FittedReward], results_dir: Path, cfg) -> dict[str, float]:
+    """results/weights.{md,csv}: every theta with Wald and bootstrap intervals beside it.
+
+    Returns the correlations of the (phi_p, phi_pz) and (phi_f, phi_fz) weights as metrics.
+    """
+    import pandas as pd
+
+    from unpred.irl import IRLResult
+    from unpred.irl_uncertainty import (
+        BootstrapResult,
+        format_weights_markdown,
+        weight_correlations,
+        weight_table,
+    )
+
+    confidence = float((cfg.get("irl_bootstrap") or {}).get("confidence", 0.95))
+    tables, frames, metrics = {}, [], {}
+    for name, fitted in rewards.items():
+        result = IRLResult(**fitted.result)
+        if result.status not in ("converged", "regularised", "not_converged"):
+            continue
+        boot = BootstrapResult.from_dict(fitted.bootstrap) if fitted.bootstrap else None
+        features = list(fitted.reward.features)
+        table = weight_table(features, result, boot, confidence)
+        correlations = weight_correlations(features, result, boot)
+        tables[name] = (table, correlations)
+        frames.append(table.reset_index().assign(model=name))
+        for pair, values in correlations.items():
+            for kind, value in values.items():
+                metrics[f"irl/{name}/correlation/{pair}/{kind}"] = value
+    if tables:
+        level = int(round(100 * confidence))
+        text = format_weights_markdown(tables, f"Learned weights with {level} % intervals")
+        atomic_write_text(results_dir / "weights.md", text)
+        atomic_write_text(
+            results_dir / "weights.csv", pd.concat(frames, ignore_index=True).to_csv(index=False)
+        )
+    return {k: float(v) for k, v in metrics.items() if v == v}  # NaN: undefined, left out
+
+
+def write_paired(
+    per_dataset, models: list[str], stem: Path, split: str, eval_cfg, cfg
+) -> tuple[dict[str, float], str]:
+    """Paired bootstrap/Wilcoxon comparisons of a split: w vs w+, and each control against both.
+
+    Returns the pooled rows as metrics (``{split}/diff_*`` for w vs w+,
+    ``{split}/{a}_vs_{b}/*`` for the others) and the verdict text.
+    """
+    from unpred.evaluation.statistics import comparison_table, format_comparisons_markdown, verdict
+
+    stats = eval_cfg["statistics"]
+    extra = models[2:]
+    comparisons = [(BASELINE, AWARE)]
+    comparisons += [(BASELINE, c) for c in extra] + [(c, AWARE) for c in extra]
+    df = comparison_table(
+        per_dataset,
+        comparisons,
+        n_resamples=int(stats["n_resamples"]),
+        confidence=float(stats["confidence"]),
+        seed=int(cfg["seed"]),
+    )
+    verdicts = [verdict(df, BASELINE, AWARE)] + [verdict(df, c, AWARE) for c in extra]
+    title = f"Paired MEE differences on the {split} lane changes"
+    text = format_comparisons_markdown(df, title, verdicts)
+    atomic_write_text(stem.with_suffix(".md"), text)
+    atomic_write_text(stem.with_suffix(".csv"), df.to_csv(index=False))
+    metrics = {}
+    pooled = df[df["dataset"] == "pooled"]
+    for row in pooled.itertuples():
+        prefix = (
+            f"{split}/diff"
+            if (row.model_a, row.model_b) == (BASELINE, AWARE)
+            else f"{split}/{row.model_a}_vs_{row.model_b}/diff"
+        )
+        metrics[f"{prefix}_mean"] = float(row.mean_diff)
+        metrics[f"{prefix}_ci_low"] = float(row.ci_low)
+        metrics[f"{prefix}_ci_high"] = float(row.ci_high)
+        key = f"{split}/wilcoxon_p" if prefix == f"{split}/diff" else f"{prefix}_wilcoxon_p"
+        metrics[key] = float(row.wilcoxon_p)
+    summary = "\n".join([f"{split}: {v}" for v in verdicts])
+    return metrics, summary + "\n"
+
+
+def zigzag_report(
+    zcfg: dict[str, Any],
+    cfg: dict[str, Any],
+    scenes: ScenarioSets,
+    tracks,
+    checkpoint: Path,
+    rewards: dict[str, FittedReward],
+    run_dir: Path,
+    writer=None,
+) -> dict[str, float]:
+    """The artificial zig-zag experiment (paper Fig. 1) on one scenario of ``zcfg['split']``:
+    results/zigzag.{json,md}, figures/zigzag.png; minimum distances and z as metrics."""
+    from unpred.evaluation.zigzag import run_zigzag, write_zigzag
+    from unpred.predictor.checkpoint import load_predictor
+
+    options = {k: v for k, v in zcfg.items() if k not in ("enabled", "split")}
+    drawn = {m: rewards[m].reward for m in (BASELINE, AWARE)}
+    result = run_zigzag(
+        scenes[zcfg["split"]],
+        tracks,
+        load_predictor(checkpoint),
+        cfg["predictor"]["z"],
+        drawn,
+        cfg["planner"],
+        options,
+    )
+    paths = write_zigzag(result, run_dir / "results", run_dir / "figures")
+    log.info("zig-zag experiment: %s", ", ".join(str(p) for p in paths))
+    numbers = result.to_dict()
+    metrics = {}
+    for model, distance in numbers["min_distance"].items():
+        for side in ("original", "woven"):
+            metrics[f"zigzag/min_distance/{model}/{side}"] = distance[side]
+    metrics["zigzag/z_mean/original"] = numbers["z_mean"]["original"]
+    metrics["zigzag/z_mean/woven"] = numbers["z_mean"]["woven"]
+    if writer is not None:
+        from matplotlib.image import imread
+
+        # write_zigzag returns [json, markdown, png]: the figure goes to TensorBoard as well.
+        writer.add_image("zigzag", imread(paths[-1])[..., :3], 0, dataformats="HWC")
+    return {k: float(v) for k, v in metrics.items() if v is not None}
