@@ -2,7 +2,7 @@
 
 Runs ``train.py`` and then ``evaluate.py`` (in this process, through their functions) on the
 default synthetic world in a fresh temporary folder: the world is generated, the predictor
-trained, z computed, both rewards learned, train and test planned, tables and figures
+trained, z computed, every reward learned, train and test planned, tables and figures
 written. Target: at most 10 minutes on a 2-core machine. Extra Hydra overrides can be given
 (e.g. ``experiment=tiny`` for a quick check of the harness itself).
 
