@@ -100,3 +100,26 @@ def test_both_worlds_are_evaluated_with_every_control(worlds):
             key = f"test/{control}_vs_unpredictability/diff"
             assert metrics[f"{key}_ci_low"] <= metrics[f"{key}_mean"] <= metrics[f"{key}_ci_high"]
         assert metrics["test/trajectories"] >= 80
+
+
+def test_involved_lane_changes_match_the_ground_truth_nearest_in_frame(tmp_path):
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from scenario_factory import lane_change_batch
+
+    from unpred.evaluation.known_answer import involved_lane_changes
+
+    scenes = lane_change_batch(n=4, k=5)
+    scenes.period = ["t0", "t0", "t0", "t1"]
+    scenes.ego_ids[:] = torch.tensor([7, 7, 8, 7])
+    scenes.lc_frame[:] = torch.tensor([100, 302, 50, 100])
+    (tmp_path / "lane_changes-t0.csv").write_text(
+        "vehicle_id,frame,involved_erratic\n7,101,1\n7,300,0\n8,90,1\n"
+    )
+    (tmp_path / "lane_changes-t1.csv").write_text("vehicle_id,frame,involved_erratic\n9,100,1\n")
+    # 7@100 -> 101 (involved); 7@302 -> 300 (not); 8@50 -> 90 is 40 frames off; 7 not in t1.
+    assert involved_lane_changes(scenes, tmp_path).tolist() == [True, False, False, False]

@@ -7,21 +7,31 @@ significantly with it, and not without it.
 
 reads the two evaluated run folders' ``metrics.json`` and prints, per comparison of
 ``paired_{split}`` (pooled), the mean MEE difference with its bootstrap interval and Wilcoxon
-p on both worlds, then the verdict. Exit status 0 when the check passes, 1 when it fails,
-2 on bad input.
+p on both worlds, then the verdict. Where the run folders hold their plans and the world its
+ground truth (``lane_changes-<period>.csv``), it also splits MEE_w - MEE_w+ into the lane
+changes the planted effect can touch (an erratic target-lane leader or follower) and the
+others: the effect should show in the first group only. Exit status 0 when the check passes,
+1 when it fails, 2 on bad input.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import sys
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
+import torch
+
 from unpred.artefacts import atomic_write_text
-from unpred.errors import DataError
+from unpred.errors import DataError, UnpredError
 from unpred.pipeline.models import AWARE, BASELINE
+
+log = logging.getLogger(__name__)
 
 
 def _metrics(run_dir: Path) -> dict[str, float]:
@@ -62,6 +72,62 @@ def _cell(c: dict | None) -> str:
     return f"{c['mean']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], p = {c['p']:.2g}"
 
 
+def involved_lane_changes(scenes, root: Path) -> np.ndarray:
+    """(N,) bool: the generator's ``involved_erratic`` flag of each scenario's lane change.
+
+    A scenario is matched to the generator's lane change of its ego vehicle whose flip frame
+    is nearest to ``lc_frame`` (the debounced label change can be a frame or two apart).
+    """
+    flags = np.zeros(len(scenes), dtype=bool)
+    truth = {}
+    for period in dict.fromkeys(scenes.period):
+        path = Path(root) / f"lane_changes-{period}.csv"
+        if not path.is_file():
+            raise DataError("no ground-truth lane changes (not a synthetic world?)", file=path)
+        truth[period] = pd.read_csv(path).groupby("vehicle_id")
+    ego, frames = scenes.ego_ids.cpu().numpy(), scenes.lc_frame.cpu().numpy()
+    for n, period in enumerate(scenes.period):
+        try:
+            rows = truth[period].get_group(int(ego[n]))
+        except KeyError:
+            continue
+        nearest = rows.iloc[int(np.argmin(np.abs(rows["frame"].to_numpy() - frames[n])))]
+        flags[n] = bool(nearest["involved_erratic"]) and abs(nearest["frame"] - frames[n]) <= 20
+    return flags
+
+
+def involved_breakdown(run_dir: Path, split: str, seed: int = 0) -> dict[str, dict]:
+    """Paired MEE_w - MEE_w+ on the involved lane changes and on the others of ``split``."""
+    from unpred.artefacts import load_tensors
+    from unpred.data.scenarios import ScenarioBatch
+    from unpred.evaluation.metrics import mean_euclidean_error
+    from unpred.evaluation.statistics import paired_statistics
+    from unpred.pipeline.run import load_run_config
+
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    scenes, _ = ScenarioBatch.load(run_dir / "z" / f"scenarios-{split}.pt")
+    mee = {}
+    for model in (BASELINE, AWARE):
+        path = run_dir / "plans" / f"{model}-{split}.pt"
+        if not path.is_file():
+            raise DataError("no plans: run evaluate.py on this run folder", file=path)
+        states = load_tensors(path)[0]["states"]
+        mee[model] = mean_euclidean_error(states, scenes.ego_states)
+    involved = torch.from_numpy(involved_lane_changes(scenes, Path(cfg["data"]["root"])))
+    out = {}
+    for name, rows in (("involved", involved), ("not involved", ~involved)):
+        stats = paired_statistics(mee[BASELINE][rows], mee[AWARE][rows], seed=seed)
+        out[name] = {
+            "mean": stats["mean_diff"],
+            "low": stats["ci_low"],
+            "high": stats["ci_high"],
+            "p": stats["wilcoxon_p"],
+            "n": stats["n"],
+        }
+    return out
+
+
 def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
     """(passed, Markdown report) of the known-answer check on two evaluated run folders."""
     on, off = _comparisons(_metrics(on_dir), split), _comparisons(_metrics(off_dir), split)
@@ -79,6 +145,17 @@ def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
     ]
     for pair in dict.fromkeys([*on, *off]):
         lines.append(f"| {pair[0]} - {pair[1]} | {_cell(on.get(pair))} | {_cell(off.get(pair))} |")
+    try:
+        parts = {w: involved_breakdown(d, split) for w, d in (("on", on_dir), ("off", off_dir))}
+    except (UnpredError, FileNotFoundError, KeyError) as err:
+        log.info("no breakdown by involvement: %s", err)
+        parts = None
+    if parts is not None:
+        for group in ("involved", "not involved"):
+            cells = [
+                f"{_cell(parts[w][group])} (n = {parts[w][group]['n']})" for w in ("on", "off")
+            ]
+            lines.append(f"| {BASELINE} - {AWARE}, {group} | {cells[0]} | {cells[1]} |")
     lines += [
         "",
         f"- with the effect, the improvement of {AWARE} over {BASELINE} is "
