@@ -144,6 +144,13 @@ def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
     cache.start_clock()
     run_dir = Path(eval_cfg["run_dir"])
     cfg = load_run_config(run_dir)
+    transfer = eval_cfg.get("transfer") or {}
+    target_data = None
+    if transfer.get("data"):
+        from unpred.pipeline.transfer import transfer_data_config
+
+        # Resolved first, so a bad transfer config fails before any work.
+        target_data = transfer_data_config(transfer["data"], transfer.get("overrides"), cfg)
     metrics: dict[str, float] = {}
     texts: list[str] = []
     with SummaryWriter(str(run_dir / "tensorboard")) as writer:
@@ -182,9 +189,8 @@ def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
                     writer,
                 )  # fmt: skip
             )
-        transfer = eval_cfg.get("transfer") or {}
-        if transfer.get("data"):
-            numbers, text = _transfer(transfer, eval_cfg, cfg, stages, run_dir, writer)
+        if target_data is not None:
+            numbers, text = _transfer(target_data, eval_cfg, cfg, stages, run_dir, writer)
             metrics.update(numbers)
             texts.append(text)
         for key, value in metrics.items():
@@ -242,12 +248,13 @@ def _tabulate(
     return plans, metrics, format_console(table, title) + "\n" + paired_text
 
 
-def _transfer(transfer, eval_cfg, cfg, stages: RunStages, run_dir: Path, writer):
-    """The run's rewards on another dataset (:mod:`unpred.pipeline.transfer`)."""
-    from unpred.pipeline.transfer import transfer_data_config, transfer_dir
+def _transfer(target_data, eval_cfg, cfg, stages: RunStages, run_dir: Path, writer):
+    """The run's rewards on the dataset ``target_data`` (:mod:`unpred.pipeline.transfer`)."""
+    from unpred.pipeline.transfer import transfer_dir
 
+    transfer = eval_cfg["transfer"]
     target = dict(cfg)
-    target["data"] = transfer_data_config(transfer["data"], transfer.get("overrides"), cfg)
+    target["data"] = target_data
     prepared = data_stage(target)
     out_dir = transfer_dir(run_dir, target["data"], prepared.fingerprint)
     needed = [spec.scenes_source for spec in model_specs(cfg).values()]
