@@ -117,9 +117,9 @@ def format_paired_markdown(
     )
     lines = [f"### {title}", "", header, "|---|---|---|---|---|---|"]
     for row in df.itertuples():
-        interval = f"[{row.ci_low:.3f}, {row.ci_high:.3f}]"
+        interval = f"[{row.ci_low:.4f}, {row.ci_high:.4f}]"
         lines.append(
-            f"| {row.dataset} | {row.n} | {row.mean_diff:.3f} | {interval} "
+            f"| {row.dataset} | {row.n} | {row.mean_diff:.4f} | {interval} "
             f"| {row.improvement_pct:.2f} % | {row.wilcoxon_p:.3g} |"
         )
     lines += ["", f"Positive differences: {positive}."]
