@@ -318,6 +318,15 @@ def _summarised(
     )
 
 
+def used_demonstrations(G: Tensor, Hs: Tensor, result: IRLResult) -> tuple[Tensor, Tensor]:
+    """The rows of G (N, p, D) and Hs (N, p, D, D) that ``result``'s fit used (not excluded)."""
+    excluded = {int(e["index"]) for e in result.excluded}
+    if not excluded:
+        return G, Hs
+    keep = torch.tensor([i not in excluded for i in range(G.shape[0])], device=G.device)
+    return G[keep], Hs[keep]
+
+
 def linearised_bootstrap(
     G: Tensor,
     Hs: Tensor,
@@ -341,10 +350,7 @@ def linearised_bootstrap(
     _normal_quantile(confidence)
     theta = np.asarray(result.theta, dtype=float)
     start = _check_start(theta, len(theta))
-    excluded = {int(e["index"]) for e in result.excluded}
-    if excluded:
-        keep = torch.tensor([i not in excluded for i in range(G.shape[0])], device=G.device)
-        G, Hs = G[keep], Hs[keep]
+    G, Hs = used_demonstrations(G, Hs, result)
     n = G.shape[0]
     scores = laplace_value_and_grad(theta, G, Hs, result.theta_r).grad.cpu().numpy()  # (N, p)
     free = np.flatnonzero(theta > 0)

@@ -73,6 +73,11 @@ def model_specs(cfg: Mapping[str, Any]) -> dict[str, ModelSpec]:
     return specs
 
 
+def scenes_sources(specs: Mapping[str, ModelSpec]) -> list[str]:
+    """The z sources whose scenarios the models are fitted and planned on, without repeats."""
+    return list(dict.fromkeys(spec.scenes_source for spec in specs.values()))
+
+
 def controls(specs: Mapping[str, ModelSpec]) -> list[str]:
     """The models beyond the paper's two, in config order."""
     return [name for name in specs if name not in (BASELINE, AWARE)]

@@ -22,7 +22,7 @@ from unpred.artefacts import atomic_write_text
 from unpred.data.prepare import PreparedData
 from unpred.errors import ConfigError
 from unpred.pipeline import cache
-from unpred.pipeline.models import AWARE, BASELINE, controls, model_specs
+from unpred.pipeline.models import AWARE, BASELINE, controls, model_specs, scenes_sources
 from unpred.pipeline.reports import write_paired, write_weights, zigzag_report
 from unpred.pipeline.results import headline, mee_per_model, per_dataset_mee
 from unpred.pipeline.stages import (
@@ -78,8 +78,7 @@ def _stages(cfg: dict[str, Any], run_dir: Path, writer: SummaryWriter) -> RunSta
     specs = model_specs(cfg)
     prepared = data_stage(cfg)
     checkpoint = predictor_stage(cfg, prepared, run_dir)
-    needed = [spec.scenes_source for spec in specs.values()]
-    sources = scenario_sources(cfg, prepared, checkpoint, run_dir, needed)
+    sources = scenario_sources(cfg, prepared, checkpoint, run_dir, scenes_sources(specs))
     rewards = irl_stage(cfg, sources, run_dir, writer)
     return RunStages(prepared, checkpoint, sources, rewards)
 
@@ -156,7 +155,6 @@ def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
     with SummaryWriter(str(run_dir / "tensorboard")) as writer:
         stages = _stages(cfg, run_dir, writer)
         scenes = stages.sources[OBSERVED]
-        metrics.update(write_weights(stages.rewards, run_dir / "results", cfg))
         plans_by_split = {}
         for split in eval_cfg["splits"]:
             plans, numbers, text = _tabulate(
@@ -257,7 +255,7 @@ def _transfer(target_data, eval_cfg, cfg, stages: RunStages, run_dir: Path, writ
     target["data"] = target_data
     prepared = data_stage(target)
     out_dir = transfer_dir(run_dir, target["data"], prepared.fingerprint)
-    needed = [spec.scenes_source for spec in model_specs(cfg).values()]
+    needed = scenes_sources(model_specs(cfg))
     sources = scenario_sources(target, prepared, stages.checkpoint, out_dir, needed)
     where = f" of {target['data']['name']}, rewards learned on {cfg['data']['name']}"
     metrics, texts = {}, []

@@ -177,21 +177,24 @@ def scenario_sources(
         if source == LABELS:
             value = float(cfg["reward"].get("label_z_m", 0.2))
             erratic = erratic_labels(cfg["data"]["root"], cfg["data"]["periods"])
-            splits = {
-                split: scenes.with_z(labelled_z(scenes, erratic, value))
-                for split, scenes in observed.splits.items()
-            }
-            fp = fingerprint({"z": source, "value": value}, parents=[observed.fingerprint])
-            out[source] = ScenarioSets(splits, fp)
+            zs = {split: labelled_z(s, erratic, value) for split, s in observed.splits.items()}
+            out[source] = _derived(observed, {"z": source, "value": value}, zs)
             continue
         seed = int(cfg["seed"])
-        splits = {
-            split: scenes.with_z(placebo_z(scenes, source, placebo_rng(seed, split, source)))
-            for split, scenes in observed.splits.items()
+        zs = {
+            split: placebo_z(s, source, placebo_rng(seed, split, source))
+            for split, s in observed.splits.items()
         }
-        fp = fingerprint({"z": source, "seed": seed}, parents=[observed.fingerprint])
-        out[source] = ScenarioSets(splits, fp)
+        out[source] = _derived(observed, {"z": source, "seed": seed}, zs)
     return out
+
+
+def _derived(
+    observed: ScenarioSets, params: dict[str, Any], zs: dict[str, torch.Tensor]
+) -> ScenarioSets:
+    """``observed`` with the z (N, M, K+1) of ``zs`` per split, fingerprinted by ``params``."""
+    splits = {split: s.with_z(zs[split]) for split, s in observed.splits.items()}
+    return ScenarioSets(splits, fingerprint(params, parents=[observed.fingerprint]))
 
 
 # --- IRL -----------------------------------------------------------------------------------
@@ -293,11 +296,16 @@ def _bootstrap(
     (recomputing the derivatives when the IRL itself was reused).
     """
     from unpred.irl import IRLConfig, IRLResult
-    from unpred.irl_uncertainty import bootstrap_theta, linearised_bootstrap
+    from unpred.irl_uncertainty import (
+        ACCEPTED_STATUSES,
+        bootstrap_theta,
+        linearised_bootstrap,
+        used_demonstrations,
+    )
 
     options = dict(cfg.get("irl_bootstrap") or {})
     method, resamples = options.get("method", "linearised"), int(options.get("resamples", 0))
-    if resamples == 0 or fitted.result["status"] not in ("converged", "regularised"):
+    if resamples == 0 or fitted.result["status"] not in ACCEPTED_STATUSES:
         return None
     if method not in ("linearised", "refit"):
         raise ConfigError(f"irl_bootstrap.method={method!r}; expected linearised or refit")
@@ -325,13 +333,9 @@ def _bootstrap(
     if method == "linearised":
         boot = linearised_bootstrap(G, Hs, result, **common)
     else:
-        keep = torch.ones(G.shape[0], dtype=torch.bool)
-        keep[[int(e["index"]) for e in result.excluded]] = False
+        G, Hs = used_demonstrations(G, Hs, result)
         irl_config = IRLConfig.from_mapping(cfg["irl"])
-        boot = bootstrap_theta(
-            G[keep.to(G.device)], Hs[keep.to(G.device)], irl_config, result.feature_names,
-            result.theta, **common,
-        )  # fmt: skip
+        boot = bootstrap_theta(G, Hs, irl_config, result.feature_names, result.theta, **common)
     out = boot.to_dict()
     write_json_artefact(path, fp, {"bootstrap": out})
     record(f"irl/{fitted.name}/bootstrap", "computed", path)
@@ -363,12 +367,14 @@ def plan_stage(
     a control model leaves the other plans in place.
     """
     specs = model_specs(cfg)
-    tensors: dict[str, torch.Tensor] = {}
+    plans = Plans(states={}, actions={}, converged={})
     for name, fitted in rewards.items():
         scenes = sources[specs[name].scenes_source]
-        for key, value in _model_plans(cfg, scenes, fitted, split, run_dir).items():
-            tensors[f"{name}/{key}"] = value
-    return _plans_from_tensors(tensors, rewards)
+        tensors = _model_plans(cfg, scenes, fitted, split, run_dir)
+        plans.states[name] = tensors["states"]
+        plans.actions[name] = tensors["actions"]
+        plans.converged[name] = tensors["converged"]
+    return plans
 
 
 def _model_plans(
@@ -409,11 +415,3 @@ def _model_plans(
     save_tensors(path, tensors, {"model": fitted.name}, fp)
     record(label, "computed", path)
     return tensors
-
-
-def _plans_from_tensors(tensors: dict[str, torch.Tensor], rewards) -> Plans:
-    return Plans(
-        states={m: tensors[f"{m}/states"].cpu() for m in rewards},
-        actions={m: tensors[f"{m}/actions"].cpu() for m in rewards},
-        converged={m: tensors[f"{m}/converged"].cpu() for m in rewards},
-    )
