@@ -10,6 +10,14 @@ splits: [train, test]      # Table I (train) and Table II (test)
 statistics:                # paired MEE differences: bootstrap over trajectories, Wilcoxon
   n_resamples: 10000
   confidence: 0.95
+two_stage:                 # the interval of the MEE differences over training AND test resamples
+  resamples: 100           # joint resamples: plans under the bootstrap weights of theta 1..100
+                           # (irl_bootstrap of train.yaml); 0: off
+  splits: [test]
+  comparisons:             # (a, b): MEE_a - MEE_b, as in the paired tables
+    - [baseline, unpredictability]
+  confidence: 0.95
+  batch_scenarios: 4000    # scenarios planned per optimiser call (memory bound)
 figures:
   split: test
   scenarios: 3             # snapshots of the scenarios with the most unpredictable neighbours

@@ -1,7 +1,8 @@
 """The package's self-check (SPEC 10, README "Known-answer worlds"): the whole pipeline on the
-default synthetic world with the planted caution effect on and off, same seeds otherwise.
+known-answer world (``experiment=known_answer``) with the planted caution effect on and off,
+same seeds otherwise.
 
-About 10 minutes per world on 2 cores: marked slow (``pytest -m slow``), CI skips it.
+About 30 minutes per world on one core: marked slow (``pytest -m slow``), CI skips it.
 """
 
 import json
@@ -14,14 +15,25 @@ from unpred.evaluation.known_answer import check, main
 from unpred.pipeline.run import evaluate, train
 
 
-def write_metrics(folder, low, high, control=None):
+def write_metrics(folder, joint, fixed=(-0.001, 0.001), control=None):
+    """metrics.json with the two-stage interval ``joint`` and the weights-fixed one ``fixed``."""
     folder.mkdir(parents=True, exist_ok=True)
     metrics = {
-        "test/diff_mean": (low + high) / 2,
-        "test/diff_ci_low": low,
-        "test/diff_ci_high": high,
+        "test/diff_mean": (fixed[0] + fixed[1]) / 2,
+        "test/diff_ci_low": fixed[0],
+        "test/diff_ci_high": fixed[1],
         "test/wilcoxon_p": 0.01,
     }
+    if joint is not None:
+        stem = "test/two_stage/baseline_vs_unpredictability"
+        metrics.update(
+            {
+                f"{stem}/ci_low": joint[0],
+                f"{stem}/ci_high": joint[1],
+                f"{stem}/share_positive": 0.9,
+                f"{stem}/n_resamples": 100.0,
+            }
+        )
     if control:
         for stat, value in zip(("mean", "ci_low", "ci_high"), control, strict=True):
             metrics[f"test/labels_vs_unpredictability/diff_{stat}"] = value
@@ -39,13 +51,30 @@ def write_metrics(folder, low, high, control=None):
     ],
 )
 def test_check_reads_both_worlds_and_decides(tmp_path, on, off, passed):
-    a = write_metrics(tmp_path / "on", *on, control=(0.0, -0.1, 0.1))
-    b = write_metrics(tmp_path / "off", *off)
+    a = write_metrics(tmp_path / "on", on, control=(0.0, -0.1, 0.1))
+    b = write_metrics(tmp_path / "off", off)
     ok, text = check(a, b)
     assert ok is passed and ("PASSED" in text) is passed
-    assert "| baseline - unpredictability |" in text and "| labels - unpredictability |" in text
+    assert "| baseline - unpredictability, two-stage |" in text
+    assert "| labels - unpredictability, weights fixed, Wilcoxon p |" in text
     assert main([str(a), str(b), "--out", str(tmp_path / "r.md")]) == (0 if passed else 1)
     assert (tmp_path / "r.md").read_text() == text
+
+
+def test_the_two_stage_interval_decides_not_the_weights_fixed_one(tmp_path):
+    # Without the effect the weights-fixed interval lies above 0 (two different weight
+    # vectors), but over training resamples the difference is not significant: passed.
+    a = write_metrics(tmp_path / "on", (0.002, 0.01), fixed=(-0.001, 0.001))
+    b = write_metrics(tmp_path / "off", (-0.004, 0.02), fixed=(0.003, 0.012))
+    assert check(a, b)[0] is True
+
+
+def test_a_world_without_the_two_stage_interval_is_bad_input(tmp_path, capsys):
+    a = write_metrics(tmp_path / "on", (0.001, 0.004))
+    b = write_metrics(tmp_path / "off", None)
+    assert main([str(a), str(b)]) == 2
+    err = capsys.readouterr().err
+    assert "two_stage.resamples" in err and "off/metrics.json" in err
 
 
 def test_check_names_a_folder_without_metrics(tmp_path, capsys):
@@ -83,14 +112,20 @@ def worlds(tmp_path_factory):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="the default world fails its known-answer check (README, 'Known-answer worlds'): "
-    "the unpredictability-aware reward improves MEE with and without the planted effect",
-    strict=False,
+    reason="the pipeline does not find the planted effect, even with the generator's labels "
+    "as z (README, 'Known-answer worlds'); strict, so that a pass is noticed and documented",
+    strict=True,
 )
-def test_the_planted_effect_is_found_with_it_and_not_without(worlds):
-    on, off = worlds[True], worlds[False]
-    assert on["test/diff_ci_low"] > 0, "with the effect the improvement is significant"
-    assert off["test/diff_ci_low"] <= 0 <= off["test/diff_ci_high"], "and without it, not"
+def test_the_planted_effect_is_found_with_it(worlds):
+    stem = "test/two_stage/baseline_vs_unpredictability"
+    assert worlds[True][f"{stem}/ci_low"] > 0, "with the effect the improvement is significant"
+
+
+@pytest.mark.slow
+def test_without_the_effect_no_improvement_is_claimed(worlds):
+    stem = "test/two_stage/baseline_vs_unpredictability"
+    off = worlds[False]
+    assert off[f"{stem}/ci_low"] <= 0 <= off[f"{stem}/ci_high"]
 
 
 @pytest.mark.slow

@@ -40,7 +40,14 @@ def train_config(run_dir: Path, data_dir: Path, *overrides: str) -> dict:
 def eval_config(run_dir: Path, *overrides: str) -> dict:
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(
-            "evaluate", overrides=[f"run_dir={run_dir}", "figures.scenarios=1", *overrides]
+            "evaluate",
+            overrides=[
+                f"run_dir={run_dir}",
+                "figures.scenarios=1",
+                "two_stage.resamples=10",
+                "two_stage.comparisons=[[baseline,unpredictability],[placebo_shuffled,unpredictability]]",
+                *overrides,
+            ],
         )
     return to_plain(cfg)
 
@@ -99,6 +106,14 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
     vs = "test/placebo_noise_vs_unpredictability"
     assert metrics[f"{vs}/diff_ci_low"] <= metrics[f"{vs}/diff_ci_high"]
     assert {"test/mee/sigma", "test/mee/placebo_shuffled"} <= set(metrics)
+    for pair in ("baseline_vs_unpredictability", "placebo_shuffled_vs_unpredictability"):
+        stem = f"test/two_stage/{pair}"
+        assert metrics[f"{stem}/ci_low"] <= metrics[f"{stem}/ci_high"]
+        assert metrics[f"{stem}/n_resamples"] == 10 and 0 <= metrics[f"{stem}/share_positive"] <= 1
+    two_stage = (run_dir / "results" / "two_stage_test.md").read_text()
+    assert "over training and test resamples" in two_stage
+    resampled = run_dir / "plans" / "unpredictability-test-resampled.pt"
+    assert resampled.is_file() and not (run_dir / "results" / "two_stage_train.md").exists()
     figures = run_dir / "figures"
     assert list(figures.glob("snapshot_*.png")) and list(figures.glob("state_bands_*.png"))
     assert list(figures.glob("*.gif")) and (figures / "zigzag.png").is_file()

@@ -169,3 +169,19 @@ def test_config_file_gives_the_defaults():
 
     path = Path(__file__).parents[1] / "conf" / "planner" / "lbfgs.yaml"
     assert instantiate(OmegaConf.load(path)) == PlannerConfig()
+
+
+def test_per_scenario_weights_plan_like_separate_rewards(scene, reward, planned):
+    from dataclasses import replace
+
+    other = replace(reward, theta=torch.tensor((2.0, 1.0, 3.0, 0.5, 2.0, 0.0, 1.0)))
+    alone = plan(scene, other, PlannerConfig())
+    stacked = type(scene).concat([scene, scene])
+    theta = torch.cat([reward.theta.expand(4, 7), other.theta.expand(4, 7)])
+    both = plan(stacked, reward, PlannerConfig(chunk_size=3), theta=theta)
+    assert torch.allclose(both.actions[:4], planned.actions, rtol=1e-10, atol=1e-10)
+    assert torch.allclose(both.actions[4:], alone.actions, rtol=1e-10, atol=1e-10)
+    assert torch.allclose(both.reward[4:], alone.reward, rtol=1e-12)
+    assert not torch.allclose(alone.actions, planned.actions, atol=1e-3)
+    with pytest.raises(ConfigError, match="per-scenario theta"):
+        plan(scene, reward, PlannerConfig(), theta=reward.theta.expand(3, 7))

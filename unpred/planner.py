@@ -180,16 +180,22 @@ class ScenarioObjective:
     int64 -> (n,) rewards, where row r is scenario r mod N (so that stacked starts share one
     scene). The scene's per-step neighbour and lane data (``features.step_context``) are
     gathered and checked once here instead of at every evaluation; the value is that of
-    ``reward.total`` (a test holds them equal).
+    ``reward.total`` (a test holds them equal). ``theta`` (N, p), if given, weights each
+    scenario's features with its own row instead of ``reward.theta``.
     """
 
-    def __init__(self, scene: ScenarioBatch, reward: LinearReward):
+    def __init__(self, scene: ScenarioBatch, reward: LinearReward, theta: Tensor | None = None):
         self.n, self.k = scene.num_scenarios, scene.horizon
         self.x0 = scene.ego_states[:, 0].to(torch.float64)
         self.context = step_context(scene, torch.float64)
         self.reward = reward
         self.index = feature_indices(reward.features)
-        self.theta = reward.theta.to(self.x0)
+        p = len(self.index)
+        if theta is not None and tuple(theta.shape) != (self.n, p):
+            raise ConfigError(
+                f"per-scenario theta has shape {tuple(theta.shape)}, expected ({self.n}, {p})"
+            )
+        self.theta = (reward.theta if theta is None else theta).to(self.x0)
 
     def __call__(self, u: Tensor, rows: Tensor) -> Tensor:
         scenarios = rows % self.n
@@ -197,14 +203,19 @@ class ScenarioObjective:
         actions = u.view(-1, self.k, 2)
         states = rollout(self.x0[scenarios], actions)
         raw = features_at(states, actions, context, self.reward.config)
-        return self.reward.normaliser.apply(raw)[..., self.index].sum(dim=1) @ self.theta
+        summed = self.reward.normaliser.apply(raw)[..., self.index].sum(dim=1)
+        if self.theta.dim() == 1:
+            return summed @ self.theta
+        return (summed * self.theta[scenarios]).sum(dim=-1)
 
 
-def _optimise(scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig) -> PlanResult:
+def _optimise(
+    scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig, theta: Tensor | None
+) -> PlanResult:
     """Plan one chunk: all starts stacked into one batch of len(starts) * N rows."""
     n, k = scene.num_scenarios, scene.horizon
     u0 = torch.cat([start_actions(scene, s) for s in config.starts]).reshape(-1, 2 * k)
-    objective = ScenarioObjective(scene, reward)
+    objective = ScenarioObjective(scene, reward, theta)
     if config.method == "lbfgs":
         out = lbfgs_maximise(
             objective,
@@ -281,9 +292,16 @@ def _best_start(out: OptimResult, n: int, n_starts: int) -> Tensor:
     return masked.argmax(dim=0)
 
 
-def plan(scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig) -> PlanResult:
+def plan(
+    scene: ScenarioBatch,
+    reward: LinearReward,
+    config: PlannerConfig,
+    theta: Tensor | None = None,
+) -> PlanResult:
     """Maximise ``reward.total`` over the actions of every scenario of ``scene``.
 
+    ``theta`` (N, p), optional: one weight vector per scenario in place of ``reward.theta``
+    (the reward's features and normaliser are kept), so that many rewards plan in one batch.
     Runs on the device of the scene's tensors, in float64. Returns a :class:`PlanResult` with
     N = ``len(scene)`` rows, in the scene's order.
     """
@@ -291,7 +309,12 @@ def plan(scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig) -> P
     n = scene.num_scenarios
     size = config.chunk_size or max(n, 1)
     parts = [
-        _optimise(scene.select(slice(i, i + size)), reward, config)
+        _optimise(
+            scene.select(slice(i, i + size)),
+            reward,
+            config,
+            None if theta is None else theta[i : i + size],
+        )
         for i in range(0, max(n, 1), size)
     ]
     result = PlanResult.concat(parts) if len(parts) > 1 else parts[0]

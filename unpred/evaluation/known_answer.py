@@ -5,13 +5,20 @@ significantly with it, and not without it.
     python -m unpred.evaluation.known_answer outputs/synthetic/known_answer_effectTrue \\
         outputs/synthetic/known_answer_effectFalse [--split test] [--out self_check.md]
 
-reads the two evaluated run folders' ``metrics.json`` and prints, per comparison of
-``paired_{split}`` (pooled), the mean MEE difference with its bootstrap interval and Wilcoxon
-p on both worlds, then the verdict. Where the run folders hold their plans and the world its
-ground truth (``lane_changes-<period>.csv``), it also splits MEE_w - MEE_w+ into the lane
-changes the planted effect can touch (an erratic target-lane leader or follower) and the
-others: the effect should show in the first group only. Exit status 0 when the check passes,
-1 when it fails, 2 on bad input.
+reads the two evaluated run folders' ``metrics.json``. "Significantly" is judged by the
+two-stage interval of MEE_w - MEE_w+ (:mod:`unpred.evaluation.two_stage`: over resamples of the
+training demonstrations and of the test trajectories), which evaluate.py writes for the
+comparisons of ``two_stage`` in conf/evaluate.yaml: the improvement is found when its interval
+lies above 0, and absent when it contains 0. The per-trajectory paired intervals (test
+trajectories resampled, weights fixed) of every comparison of ``paired_{split}`` are printed
+beside it; they do not decide, because they count any two different weight vectors as
+different rewards (see that module).
+
+Where the run folders hold their plans and the world its ground truth
+(``lane_changes-<period>.csv``), the report also splits MEE_w - MEE_w+ into the lane changes
+the planted effect can touch (an erratic target-lane leader or follower) and the others: the
+effect should show in the first group only. Exit status 0 when the check passes, 1 when it
+fails, 2 on bad input.
 """
 
 from __future__ import annotations
@@ -66,10 +73,37 @@ def _comparisons(metrics: dict[str, float], split: str) -> dict[tuple[str, str],
     return out
 
 
+def _two_stage(metrics: dict[str, float], split: str) -> dict[tuple[str, str], dict]:
+    """(a, b) -> {low, high, share, n_resamples} of every two-stage interval of ``split``."""
+    out = {}
+    head = f"{split}/two_stage/"
+    for key in metrics:
+        if key.startswith(head) and key.endswith("/ci_low"):
+            pair = key[len(head) : -len("/ci_low")]
+            a, b = pair.split("_vs_", 1)
+            stem = head + pair
+            out[(a, b)] = {
+                "low": metrics[f"{stem}/ci_low"],
+                "high": metrics[f"{stem}/ci_high"],
+                "share": metrics[f"{stem}/share_positive"],
+                "n_resamples": int(metrics[f"{stem}/n_resamples"]),
+            }
+    return out
+
+
 def _cell(c: dict | None) -> str:
     if c is None:
         return "–"
     return f"{c['mean']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], p = {c['p']:.2g}"
+
+
+def _two_stage_cell(point: dict | None, c: dict | None) -> str:
+    if c is None or point is None:
+        return "–"
+    return (
+        f"{point['mean']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], "
+        f"> 0 in {100 * c['share']:.0f} % of {c['n_resamples']}"
+    )
 
 
 def involved_lane_changes(scenes, root: Path) -> np.ndarray:
@@ -130,21 +164,38 @@ def involved_breakdown(run_dir: Path, split: str, seed: int = 0) -> dict[str, di
 
 def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
     """(passed, Markdown report) of the known-answer check on two evaluated run folders."""
-    on, off = _comparisons(_metrics(on_dir), split), _comparisons(_metrics(off_dir), split)
+    on_metrics, off_metrics = _metrics(on_dir), _metrics(off_dir)
+    on, off = _comparisons(on_metrics, split), _comparisons(off_metrics, split)
+    on2, off2 = _two_stage(on_metrics, split), _two_stage(off_metrics, split)
     main = (BASELINE, AWARE)
-    for name, table, where in (("effect on", on, on_dir), ("effect off", off, off_dir)):
+    for name, table, joint, where in (
+        ("effect on", on, on2, on_dir),
+        ("effect off", off, off2, off_dir),
+    ):
         if main not in table:
             raise DataError(f"no paired {split} statistics ({name}): run evaluate.py", file=where)
-    found = on[main]["low"] > 0
-    absent = off[main]["low"] <= 0 <= off[main]["high"]
+        if main not in joint:
+            raise DataError(
+                f"no two-stage interval of {BASELINE} vs {AWARE} on {split} ({name}): run "
+                f"evaluate.py with two_stage.resamples > 0 and {split} in two_stage.splits",
+                file=Path(where) / "metrics.json",
+            )
+    found = on2[main]["low"] > 0
+    absent = off2[main]["low"] <= 0 <= off2[main]["high"]
     lines = [
         f"### Known-answer check ({split} lane changes, pooled)",
         "",
-        "| mean MEE_a - MEE_b (m) [95 % CI], Wilcoxon p | planted effect on | effect off |",
+        "| mean MEE_a - MEE_b (m) [95 % CI] | planted effect on | effect off |",
         "|---|---|---|",
     ]
+    for pair in dict.fromkeys([*on2, *off2]):
+        cells = [_two_stage_cell(t.get(pair), j.get(pair)) for t, j in ((on, on2), (off, off2))]
+        lines.append(f"| {pair[0]} - {pair[1]}, two-stage | {cells[0]} | {cells[1]} |")
     for pair in dict.fromkeys([*on, *off]):
-        lines.append(f"| {pair[0]} - {pair[1]} | {_cell(on.get(pair))} | {_cell(off.get(pair))} |")
+        cells = [_cell(on.get(pair)), _cell(off.get(pair))]
+        lines.append(
+            f"| {pair[0]} - {pair[1]}, weights fixed, Wilcoxon p | {cells[0]} | {cells[1]} |"
+        )
     try:
         parts = {w: involved_breakdown(d, split) for w, d in (("on", on_dir), ("off", off_dir))}
     except (UnpredError, FileNotFoundError, KeyError) as err:
@@ -155,16 +206,22 @@ def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
             cells = [
                 f"{_cell(parts[w][group])} (n = {parts[w][group]['n']})" for w in ("on", "off")
             ]
-            lines.append(f"| {BASELINE} - {AWARE}, {group} | {cells[0]} | {cells[1]} |")
+            lines.append(
+                f"| {BASELINE} - {AWARE}, weights fixed, {group} | {cells[0]} | {cells[1]} |"
+            )
     lines += [
         "",
+        "Two-stage: over joint resamples of the training demonstrations and the test "
+        "trajectories (the check's criterion); weights fixed: over test trajectories only.",
+        "",
         f"- with the effect, the improvement of {AWARE} over {BASELINE} is "
-        + ("significant (interval above 0)." if found else "not significant."),
-        "- without it, its interval " + ("contains 0." if absent else "does not contain 0."),
+        + ("significant (two-stage interval above 0)." if found else "not significant."),
+        "- without it, its two-stage interval "
+        + ("contains 0." if absent else "does not contain 0."),
         f"- check: {'PASSED' if found and absent else 'FAILED'}.",
         "",
     ]
-    return found and absent and not math.isnan(on[main]["low"]), "\n".join(lines)
+    return found and absent and not math.isnan(on2[main]["low"]), "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -165,11 +165,16 @@ def verdict(df, a: str, b: str) -> str:
         f"[{row['ci_low']:.4f}, {row['ci_high']:.4f}], Wilcoxon p = {row['wilcoxon_p']:.3g}, "
         f"n = {int(row['n'])}"
     )
-    if row["ci_low"] > 0:
-        return f"{b} beats {a} significantly ({numbers})."
-    if row["ci_high"] < 0:
-        return f"{a} beats {b} significantly ({numbers})."
-    return f"{b} does not differ significantly from {a} ({numbers})."
+    return significance_sentence(a, b, row["ci_low"], row["ci_high"], numbers)
+
+
+def significance_sentence(a: str, b: str, low: float, high: float, numbers: str, over="") -> str:
+    """Whether b beats a, a beats b or neither, given the interval [low, high] of a - b."""
+    if low > 0:
+        return f"{b} beats {a} significantly{over} ({numbers})."
+    if high < 0:
+        return f"{a} beats {b} significantly{over} ({numbers})."
+    return f"{b} does not differ significantly from {a}{over} ({numbers})."
 
 
 def format_comparisons_markdown(df, title: str, verdicts: list[str]) -> str:

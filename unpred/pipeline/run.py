@@ -34,6 +34,7 @@ from unpred.pipeline.stages import (
     predictor_stage,
     scenario_sources,
 )
+from unpred.pipeline.two_stage import two_stage_report
 from unpred.z_sources import OBSERVED
 
 log = logging.getLogger("unpred")
@@ -243,7 +244,10 @@ def _tabulate(
     stem = out_dir / "results" / f"paired_{split}"
     paired_metrics, paired_text = write_paired(per_dataset, models, stem, split, eval_cfg, cfg)
     metrics.update(paired_metrics)
-    return plans, metrics, format_console(table, title) + "\n" + paired_text
+    point = {(a, b): float((mee[a] - mee[b]).mean()) for a in mee for b in mee if a != b}
+    two_metrics, two_text = two_stage_report(eval_cfg, cfg, sources, rewards, split, point, out_dir)
+    metrics.update(two_metrics)
+    return plans, metrics, format_console(table, title) + "\n" + paired_text + two_text
 
 
 def _transfer(target_data, eval_cfg, cfg, stages: RunStages, run_dir: Path, writer):

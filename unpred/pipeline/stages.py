@@ -11,8 +11,10 @@ needs together with its fingerprint. Run-folder layout::
       irl/                {model}.json: theta, feature config, normaliser, IRL result;
                           {model}-bootstrap.json: the bootstrap of theta (irl_bootstrap)
       plans/              {model}-{split}.pt: planned states/actions of one model
+                          {model}-{split}-resampled.pt: MEE under its bootstrap weights
       tensorboard/        IRL and evaluation scalars, figures, hparams
-      results/            tables, paired comparisons, weights, zig-zag (unpred.pipeline.reports)
+      results/            tables, paired comparisons, weights, zig-zag (unpred.pipeline.reports),
+                          two-stage intervals (unpred.pipeline.two_stage)
       transfer/           another dataset's z, plans and tables (unpred.pipeline.transfer)
       metrics.json        headline numbers (what sweeps aggregate)
 """

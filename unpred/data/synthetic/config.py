@@ -125,6 +125,9 @@ class SyntheticConfig:
     erratic_safe_decel_factor: float = 0.7  # the new follower may brake only this fraction
     erratic_time_gap_factor: float = 2.0  # IDM time gap to an erratic target leader, in the move
     erratic_min_gap_extra_m: float = 6.0  # IDM minimum gap added toward it
+    # IDM sees the gap s to it as sqrt(s^2 - this), floored softly at 1 m: the unpredictable
+    # car looks closer, the form of the paper's phi_pz (c_p z^2); 0 = off
+    erratic_gap_shrink_m2: float = 0.0
     erratic_duration_factor: float = 1.25  # the lateral move is slower (capped at the max)
     erratic_keep_time_s: float = 1.5  # an erratic follower closer than this (at the ego's speed)
     erratic_pull_away: float = 0.5  # ... makes the ego accelerate up to this fraction of a_max
@@ -194,6 +197,9 @@ class SyntheticConfig:
                 raise ConfigError(
                     f"data.generator.{name} must be in [0, 1], got {getattr(self, name)}"
                 )
+        shrink = self.erratic_gap_shrink_m2
+        if not shrink >= 0:
+            raise ConfigError(f"data.generator.erratic_gap_shrink_m2 must be >= 0, got {shrink}")
         if self.erratic_weave_share + self.erratic_speed_share > 1.0:
             raise ConfigError("data.generator: erratic_weave_share + erratic_speed_share > 1")
         if self.n_lanes < 2:

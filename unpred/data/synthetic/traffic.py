@@ -35,7 +35,9 @@ Per step (dt = 0.1 s):
    leader with ``erratic_time_gap_factor`` times its time gap and
    ``erratic_min_gap_extra_m`` more minimum gap (it falls back, delaying the crossing),
    and pulls away from an erratic target-lane follower that is closer than
-   ``erratic_keep_time_s`` at its speed.
+   ``erratic_keep_time_s`` at its speed. With ``erratic_gap_shrink_m2`` = C > 0 the IDM also
+   sees the gap s to that leader as sqrt(s^2 - C) (floored softly at 1 m): the paper's own
+   hypothesis, the shrunk gap of phi_pz, as behaviour.
 5. Lateral position: the lane centre, or a quintic from the old to the new centre over the
    manoeuvre's duration U(``lc_duration_min_s``, ``lc_duration_max_s``); weaving drivers
    add A sin(phi), faded out around their own lane changes so that the centre crosses the
@@ -448,8 +450,13 @@ class _Simulation:
             wary &= A[LC_TO, veh] == e.lane
             trel = np.where(wary, c.erratic_time_gap_factor, trel)
             s0 = np.where(wary, s0 + c.erratic_min_gap_extra_m, s0)
+        seen = gap
+        if c.planted_effect and c.erratic_gap_shrink_m2 > 0:
+            # softplus of width 1 m^2, as the features' floor: never closer than touching
+            shrunk = np.logaddexp(0.0, np.where(wary, gap, 0.0) ** 2 - c.erratic_gap_shrink_m2)
+            seen = np.where(wary, np.sqrt(np.maximum(shrunk, 1.0)), gap)
         v, vl = A[V, veh], A[V, leader]
-        acc = idm(v, v0[veh], A[TG, veh] * trel, A[AMAX, veh], A[BC, veh], s0, gap, v - vl)
+        acc = idm(v, v0[veh], A[TG, veh] * trel, A[AMAX, veh], A[BC, veh], s0, seen, v - vl)
         lead_step = 0.5 * (vl + np.maximum(0.0, vl - c.max_decel * DT)) * DT
         vmax = np.where(e.has_leader, 2.0 * (gap - _HARD_GAP + lead_step) / DT - v, np.inf)
         return acc, vmax
