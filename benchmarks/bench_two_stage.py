@@ -9,7 +9,8 @@ each weight scaled by an independent log-normal factor, as a bootstrap of theta 
 The fast path stacks the scenes once per weight vector and plans them in one call with
 per-scenario weights (``plan(..., theta=...)``, what ``unpred.pipeline.two_stage`` does); the
 reference calls the planner once per weight vector. Prints seconds per resample of each, their
-ratio, the largest difference between the two sets of plans and torch.get_num_threads().
+ratio, how many plans differ by more than 1 cm between the two (and the largest gap) and
+torch.get_num_threads().
 """
 
 from __future__ import annotations
@@ -57,7 +58,12 @@ def main() -> None:
     batched = plan(stacked, reward, config, theta=thetas.repeat_interleave(args.n, dim=0))
     batch_s = (time.perf_counter() - start) / args.resamples
 
-    gap = (batched.states - torch.cat(looped))[..., :2].norm(dim=-1).max().item()
+    per_plan = (batched.states - torch.cat(looped))[..., :2].norm(dim=-1).amax(dim=1)
+    gap = per_plan.max().item()
+    # Rounding differs between the two (a row-wise product against a matrix product), and a
+    # plan near a fork of the reward (pass a car or fall back) can end in the other local
+    # optimum; count those.
+    forked = int((per_plan > 0.01).sum())
     out = {
         "n": args.n,
         "resamples": args.resamples,
@@ -66,12 +72,14 @@ def main() -> None:
         "batched_s_per_resample": batch_s,
         "speedup": loop_s / batch_s,
         "max_position_gap_m": gap,
+        "plans_apart_over_1cm": forked,
         "batched_converged": float(batched.converged.double().mean()),
     }
     print(
         f"{args.resamples} weight vectors x {args.n} scenes, {out['threads']} thread(s): "
         f"one call per vector {loop_s:.3f} s/resample, batched {batch_s:.3f} s/resample "
-        f"({out['speedup']:.1f}x); largest position gap between the two {gap:.2e} m"
+        f"({out['speedup']:.1f}x); {forked} of {len(per_plan)} plans more than 1 cm apart "
+        f"(largest {gap:.2e} m)"
     )
     if args.json is not None:
         args.json.write_text(json.dumps(out, indent=2))

@@ -326,9 +326,12 @@ def test_default_world_has_150_usable_lane_changes_per_period(tmp_path):
         assert n >= 150, (p, n)
 
 
-def _min_gaps_to_erratic(paths: dict[str, Path], period: str) -> np.ndarray:
-    """Per lane change with an erratic target-lane neighbour: the smallest bumper gap (m) to
-    it from 2 s before to 5 s after the flip."""
+def _min_gaps_to_erratic(
+    paths: dict[str, Path], period: str, leaders_only: bool = False, reduce=np.nanmin
+) -> np.ndarray:
+    """Per lane change with an erratic target-lane neighbour (only leaders if ``leaders_only``):
+    ``reduce`` (the smallest by default) of the bumper gap (m) to it from 2 s before to 5 s
+    after the flip."""
     df = read_txt(paths[f"trajectories-{period}"])
     truth = pd.read_csv(paths[f"lane_changes-{period}"])
     erratic = pd.read_csv(paths[f"erratic-{period}"]).set_index("vehicle_id")["erratic"]
@@ -338,7 +341,7 @@ def _min_gaps_to_erratic(paths: dict[str, Path], period: str) -> np.ndarray:
         keys = [(row.vehicle_id, f) for f in range(row.frame - 20, row.frame + 51)]
         ego = pos.reindex(keys)
         for other, ahead in ((row.target_preceding, True), (row.target_following, False)):
-            if other == 0 or not erratic[other]:
+            if other == 0 or not erratic[other] or (leaders_only and not ahead):
                 continue
             nb = pos.reindex([(other, f) for f in range(row.frame - 20, row.frame + 51)])
             if ahead:
@@ -352,7 +355,7 @@ def _min_gaps_to_erratic(paths: dict[str, Path], period: str) -> np.ndarray:
                     - nb["Local_Y"].to_numpy()
                 )
             if np.isfinite(gap).any():
-                gaps.append(np.nanmin(gap) * FEET)
+                gaps.append(reduce(gap) * FEET)
     return np.asarray(gaps)
 
 
@@ -368,6 +371,35 @@ def test_planted_effect_keeps_lane_changers_away_from_erratic_neighbours(tmp_pat
     assert np.median(gaps_on) > 1.4 * np.median(gaps_off), (np.median(gaps_on), np.median(gaps_off))
     # The control: without the effect the generator does not tell erratic neighbours apart.
     assert (pd.read_csv(off["lane_changes-t1"])["involved_erratic"] == 1).mean() > 0.2
+
+
+def test_the_shrunk_gap_form_of_the_effect_keeps_lane_changers_further_back(tmp_path):
+    # Only the IDM's view of an erratic target-lane leader differs between the two worlds.
+    config = short_config(
+        erratic_fraction=0.3,
+        duration_s=60.0,
+        erratic_time_gap_factor=1.0,
+        erratic_min_gap_extra_m=0.0,
+    )
+    plain = generate_world(tmp_path / "plain", config, periods=("t1",))
+    shrunk = generate_world(
+        tmp_path / "shrunk", dataclasses.replace(config, erratic_gap_shrink_m2=800.0), ("t1",)
+    )
+
+    # The acceptance test is the same in both, so compare the gap the ego keeps afterwards.
+    def last(gap):
+        return gap[np.isfinite(gap)][-1]
+
+    gaps_plain, gaps_shrunk = (
+        _min_gaps_to_erratic(w, "t1", leaders_only=True, reduce=last) for w in (plain, shrunk)
+    )
+    assert len(gaps_plain) >= 10 and len(gaps_shrunk) >= 10
+    assert np.median(gaps_shrunk) > 1.1 * np.median(gaps_plain), (
+        np.median(gaps_shrunk),
+        np.median(gaps_plain),
+    )
+    with pytest.raises(ConfigError, match="erratic_gap_shrink_m2"):
+        short_config(erratic_gap_shrink_m2=-1.0).validate()
 
 
 # --- CLI and reader -------------------------------------------------------------------------

@@ -206,6 +206,9 @@ class ScenarioObjective:
         summed = self.reward.normaliser.apply(raw)[..., self.index].sum(dim=1)
         if self.theta.dim() == 1:
             return summed @ self.theta
+        # A row-wise product rounds differently from the matrix product above, so a plan near
+        # a fork of the reward (pass a car or fall back) can end in the other local optimum
+        # (benchmarks/bench_two_stage.py counts them).
         return (summed * self.theta[scenarios]).sum(dim=-1)
 
 
