@@ -28,6 +28,7 @@ import json
 import logging
 import math
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -231,14 +232,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", default="test")
     parser.add_argument("--out", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
+    return run_check(lambda: check(args.effect_on, args.effect_off, args.split), args.out)
+
+
+def run_check(check: Callable[[], tuple[bool, str]], out: Path | None) -> int:
+    """Print a check's report (and write it to ``out``); exit status 0 when it passed, 1 when
+    it failed, 2 on bad input (the error names the file)."""
     try:
-        passed, text = check(args.effect_on, args.effect_off, args.split)
-    except DataError as err:
+        passed, text = check()
+    except UnpredError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     print(text)
-    if args.out is not None:
-        atomic_write_text(args.out, text)
+    if out is not None:
+        atomic_write_text(out, text)
     return 0 if passed else 1
 
 

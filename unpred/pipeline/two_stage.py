@@ -33,6 +33,8 @@ from unpred.evaluation.two_stage import two_stage_interval, two_stage_verdict
 from unpred.pipeline.cache import record
 from unpred.pipeline.models import model_specs
 from unpred.pipeline.stages import FittedReward, ScenarioSets, torch_device
+from unpred.planner import PlannerConfig, plan
+from unpred.reward import LinearReward
 
 log = logging.getLogger("unpred.pipeline")
 
@@ -72,8 +74,6 @@ def resampled_mee(
     batch_scenarios: int,
 ) -> torch.Tensor:
     """(len(resamples), N) MEE of the split's plans under the bootstrap weights ``resamples``."""
-    from unpred.planner import PlannerConfig, plan
-
     planner_cfg = {k: v for k, v in cfg["planner"].items() if k != "_target_"}
     boot = fitted.bootstrap
     fp = fingerprint(
@@ -92,28 +92,42 @@ def resampled_mee(
         return load_tensors(path, fp)[0]["mee"]
     position = {r: i for i, r in enumerate(resample_indices(boot))}
     thetas = torch.tensor(boot["thetas"], dtype=torch.float64)[[position[r] for r in resamples]]
-    device = torch_device(cfg)
-    batch = scenes[split].to(device)
-    n = len(batch)
-    per_call = max(1, batch_scenarios // max(n, 1))
-    rows = []
-    for start in range(0, len(resamples), per_call):
-        chunk = thetas[start : start + per_call].to(device)
-        stacked = ScenarioBatch.concat([batch] * len(chunk))
-        out = plan(
-            stacked,
-            fitted.reward,
-            PlannerConfig(**planner_cfg),
-            theta=chunk.repeat_interleave(n, dim=0),
-        )
-        rows.append(mean_euclidean_error(out.states, stacked.ego_states).view(len(chunk), n))
-        n_bad = int((~out.converged).sum())
-        if n_bad:
-            log.warning("%s: %d of %d resampled plans did not converge", label, n_bad, len(stacked))
-    mee = torch.cat(rows).cpu() if rows else torch.zeros(0, n, dtype=torch.float64)
+    batch = scenes[split].to(torch_device(cfg))
+    mee = mee_under_weights(
+        batch, fitted.reward, thetas, PlannerConfig(**planner_cfg), batch_scenarios
+    )
     save_tensors(path, {"mee": mee}, {"model": fitted.name, "resamples": resamples}, fp)
     record(label, "computed", path)
     return mee
+
+
+def mee_under_weights(
+    batch: ScenarioBatch,
+    reward: LinearReward,
+    thetas: torch.Tensor,
+    planner: PlannerConfig,
+    batch_scenarios: int = 4000,
+) -> torch.Tensor:
+    """(B, N) MEE of the plans of ``batch`` under each weight vector of ``thetas`` (B, p).
+
+    The scenes are stacked once per weight vector and planned together, at most
+    ``batch_scenarios`` scenarios per optimiser call; ``reward`` gives the features and the
+    normaliser. Returned on the CPU.
+    """
+    n = len(batch)
+    per_call = max(1, batch_scenarios // max(n, 1))
+    rows = []
+    for start in range(0, len(thetas), per_call):
+        chunk = thetas[start : start + per_call].to(batch.ego_states.device)
+        stacked = ScenarioBatch.concat([batch] * len(chunk))
+        out = plan(stacked, reward, planner, theta=chunk.repeat_interleave(n, dim=0))
+        rows.append(mean_euclidean_error(out.states, stacked.ego_states).view(len(chunk), n))
+        n_bad = int((~out.converged).sum())
+        if n_bad:
+            log.warning(
+                "%d of %d plans under resampled weights did not converge", n_bad, len(stacked)
+            )
+    return torch.cat(rows).cpu() if rows else torch.zeros(0, n, dtype=torch.float64)
 
 
 def two_stage_report(
