@@ -334,6 +334,19 @@ def test_sampler_draws_the_laplace_gaussian():
     torch.testing.assert_close(s.actions.mean(0), u_star[0], atol=0.03, rtol=0)
     cov = torch.cov(s.actions.T)
     torch.testing.assert_close(cov, torch.linalg.inv(P), atol=0.03 * float(cov.abs().max()), rtol=0)
+    # Derivatives at u* handed in are used in place of a second evaluation there.
+    index = torch.arange(n)
+    again = sample_laplace_demonstrations(
+        u_star,
+        torch.ones(1, dtype=F64),
+        derivatives,
+        torch.Generator().manual_seed(18),
+        at_optimum=derivatives(index, u_star),
+    )
+    fresh = sample_laplace_demonstrations(
+        u_star, torch.ones(1, dtype=F64), derivatives, torch.Generator().manual_seed(18)
+    )
+    assert torch.equal(again.actions, fresh.actions)
 
 
 def test_sampler_redraws_where_the_hessian_is_not_negative_definite():

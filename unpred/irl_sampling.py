@@ -55,6 +55,7 @@ def sample_laplace_demonstrations(
     derivatives: Derivatives,
     generator: torch.Generator,
     max_rounds: int = 50,
+    at_optimum: tuple[Tensor, Tensor] | None = None,
 ) -> LaplaceSample:
     """One draw per scenario from N(u*, (-H(theta*; u*))^-1), redrawing non-negative-definite ones.
 
@@ -64,6 +65,7 @@ def sample_laplace_demonstrations(
         derivatives: per-feature gradients and Hessians at given actions (see ``Derivatives``).
         generator: the random source (on the device of ``u_star``).
         max_rounds: redraw rounds before giving up on a scenario.
+        at_optimum: (G, Hs) at ``u_star`` if the caller has them already; computed otherwise.
 
     Returns:
         LaplaceSample.
@@ -71,7 +73,7 @@ def sample_laplace_demonstrations(
     n, d = u_star.shape
     index = torch.arange(n, device=u_star.device)
     theta_star = theta_star.to(u_star)
-    G0, H0 = derivatives(index, u_star)
+    G0, H0 = derivatives(index, u_star) if at_optimum is None else at_optimum
     _, A = combine(theta_star, G0, H0)
     L, info = torch.linalg.cholesky_ex(A)
     if bool((info != 0).any()):

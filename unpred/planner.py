@@ -24,12 +24,14 @@ with the best reward among those that converged (the best reward overall if none
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 from torch import Tensor
 
+from unpred.config import known_keys
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.dynamics import rollout
 from unpred.errors import ConfigError
@@ -121,6 +123,12 @@ class PlannerConfig:
             )
         if not self.grad_tol > 0:
             raise ConfigError(f"planner grad_tol must be > 0, got {self.grad_tol}")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None) -> PlannerConfig:
+        """From the ``planner`` config section (``_target_`` ignored, unknown keys refused)."""
+        items = {k: v for k, v in (values or {}).items() if k != "_target_"}
+        return cls(**known_keys(cls, items, "planner"))
 
 
 @dataclass

@@ -85,16 +85,20 @@ def laplace_demonstrations(
     G, Hs = derivatives(torch.arange(n), u_star)
     _, A = combine(reward.theta.to(G), G, Hs)
     strict = torch.linalg.cholesky_ex(A)[1] == 0
-    del G, Hs, A
+    del A
     keep = torch.nonzero(strict & optimum.converged).flatten()
     kept = scenes.select(keep)
     if len(kept) == 0:
         raise DataError("no scenario's plan under theta* is a strict maximum")
+    at_optimum = (G[keep], Hs[keep])
+    del G, Hs
 
     def kept_derivatives(index: torch.Tensor, actions: torch.Tensor):
         return derivatives(keep[index], actions)
 
-    sample = sample_laplace_demonstrations(u_star[keep], reward.theta, kept_derivatives, generator)
+    sample = sample_laplace_demonstrations(
+        u_star[keep], reward.theta, kept_derivatives, generator, at_optimum=at_optimum
+    )
     drawn = sample.negative_definite
     out = with_ego_actions(kept, sample.actions.view(-1, k, 2)).select(drawn)
     counts = {
@@ -145,7 +149,7 @@ def check(
     planted = torch.tensor([theta_pz, theta_fz], dtype=torch.float64)
     theta_star = torch.cat([stages.rewards["baseline"].reward.theta, planted])
     star = LinearReward(theta_star, FEATURE_NAMES, config, fit_normaliser(scenes["train"], config))
-    planner = PlannerConfig(**{k: v for k, v in cfg["planner"].items() if k != "_target_"})
+    planner = PlannerConfig.from_mapping(cfg["planner"])
     generator = torch.Generator().manual_seed(seed)
     drawn, counts = {}, {}
     for split in ("train", "test"):

@@ -435,8 +435,7 @@ def _planner_config(values: PlannerConfig | Mapping[str, Any] | None) -> Planner
     """A PlannerConfig from itself or the ``planner`` config section (``_target_`` ignored)."""
     if isinstance(values, PlannerConfig):
         return values
-    items = {k: v for k, v in (values or {}).items() if k != "_target_"}
-    return PlannerConfig(**known_keys(PlannerConfig, items, "planner"))
+    return PlannerConfig.from_mapping(values)
 
 
 def _period_tracks(tracks: pd.DataFrame, dataset: str, period: str) -> pd.DataFrame:

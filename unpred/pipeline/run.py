@@ -244,8 +244,7 @@ def _tabulate(
     stem = out_dir / "results" / f"paired_{split}"
     paired_metrics, paired_text = write_paired(per_dataset, models, stem, split, eval_cfg, cfg)
     metrics.update(paired_metrics)
-    point = {(a, b): float((mee[a] - mee[b]).mean()) for a in mee for b in mee if a != b}
-    two_metrics, two_text = two_stage_report(eval_cfg, cfg, sources, rewards, split, point, out_dir)
+    two_metrics, two_text = two_stage_report(eval_cfg, cfg, sources, rewards, split, mee, out_dir)
     metrics.update(two_metrics)
     return plans, metrics, format_console(table, title) + "\n" + paired_text + two_text
 

@@ -399,7 +399,7 @@ def _model_plans(
     batch = scenes[split].to(torch_device(cfg))
     if len(batch):
         # theta and the normaliser follow the actions' device inside the reward.
-        out = plan(batch, fitted.reward, PlannerConfig(**planner_cfg))
+        out = plan(batch, fitted.reward, PlannerConfig.from_mapping(planner_cfg))
         n_bad = int((~out.converged).sum())
         if n_bad:
             log.warning(

@@ -94,7 +94,7 @@ def resampled_mee(
     thetas = torch.tensor(boot["thetas"], dtype=torch.float64)[[position[r] for r in resamples]]
     batch = scenes[split].to(torch_device(cfg))
     mee = mee_under_weights(
-        batch, fitted.reward, thetas, PlannerConfig(**planner_cfg), batch_scenarios
+        batch, fitted.reward, thetas, PlannerConfig.from_mapping(planner_cfg), batch_scenarios
     )
     save_tensors(path, {"mee": mee}, {"model": fitted.name, "resamples": resamples}, fp)
     record(label, "computed", path)
@@ -136,12 +136,12 @@ def two_stage_report(
     sources: dict[str, ScenarioSets],
     rewards: dict[str, FittedReward],
     split: str,
-    point: dict[tuple[str, str], float],
+    mee: dict[str, torch.Tensor],
     run_dir: Path,
 ) -> tuple[dict[str, float], str]:
     """Two-stage intervals of the configured comparisons on ``split``; (metrics, text).
 
-    ``point``: (a, b) -> the mean MEE_a - MEE_b under the fitted weights.
+    ``mee``: model -> (N,) MEE of its plans under the fitted weights (the point estimate).
     """
     options = eval_cfg.get("two_stage") or {}
     count = int(options.get("resamples", 0))
@@ -165,7 +165,7 @@ def two_stage_report(
             log.warning("two-stage %s vs %s on %s: %s", a, b, split, reason)
             lines.append(f"- {a} vs {b}: no two-stage interval: {reason}.")
             continue
-        mee = {
+        resampled = {
             m: resampled_mee(
                 cfg,
                 sources[specs[m].scenes_source],
@@ -177,8 +177,8 @@ def two_stage_report(
             )
             for m in (a, b)
         }
-        stats = two_stage_interval(mee[a] - mee[b], confidence=confidence, seed=seed)
-        mean_diff = float(point[(a, b)])
+        stats = two_stage_interval(resampled[a] - resampled[b], confidence=confidence, seed=seed)
+        mean_diff = float((mee[a] - mee[b]).mean())
         rows.append({"model_a": a, "model_b": b, "mean_diff": mean_diff, **stats})
         lines.append(f"- {two_stage_verdict(a, b, mean_diff, stats)}")
         stem = f"{split}/two_stage/{a}_vs_{b}"
