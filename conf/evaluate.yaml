@@ -16,6 +16,8 @@ two_stage:                 # the interval of the MEE differences over training A
   splits: [test]
   comparisons:             # (a, b): MEE_a - MEE_b, as in the paired tables
     - [baseline, unpredictability]
+  statistics: [mean, median]   # of the resampled differences; the median resists the few plans
+                               # that switch local optimum (the known-answer checks decide on it)
   confidence: 0.95
   batch_scenarios: 4000    # scenarios planned per optimiser call (memory bound)
 figures:

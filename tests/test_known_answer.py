@@ -15,8 +15,13 @@ from unpred.evaluation.known_answer import check, main
 from unpred.pipeline.run import evaluate, train
 
 
-def write_metrics(folder, joint, fixed=(-0.001, 0.001), control=None):
-    """metrics.json with the two-stage interval ``joint`` and the weights-fixed one ``fixed``."""
+def write_metrics(
+    folder, joint, fixed=(-0.001, 0.001), control=None, joint_mean=None, placebo="same"
+):
+    """metrics.json with the two-stage interval of the median ``joint`` of baseline vs
+    unpredictability (of the mean: ``joint_mean``, by default the same), that of the shuffled
+    placebo vs unpredictability ``placebo`` (by default ``joint``; None: none) and the
+    weights-fixed one ``fixed``."""
     folder.mkdir(parents=True, exist_ok=True)
     metrics = {
         "test/diff_mean": (fixed[0] + fixed[1]) / 2,
@@ -24,12 +29,21 @@ def write_metrics(folder, joint, fixed=(-0.001, 0.001), control=None):
         "test/diff_ci_high": fixed[1],
         "test/wilcoxon_p": 0.01,
     }
-    if joint is not None:
-        stem = "test/two_stage/baseline_vs_unpredictability"
+    placebo = joint if placebo == "same" else placebo
+    for group, pair, interval in (
+        ("two_stage_median", "baseline", joint),
+        ("two_stage", "baseline", joint_mean or joint),
+        ("two_stage_median", "placebo_shuffled", placebo),
+        ("two_stage", "placebo_shuffled", placebo),
+    ):
+        if interval is None:
+            continue
+        stem = f"test/{group}/{pair}_vs_unpredictability"
         metrics.update(
             {
-                f"{stem}/ci_low": joint[0],
-                f"{stem}/ci_high": joint[1],
+                f"{stem}/point": sum(interval) / 2,
+                f"{stem}/ci_low": interval[0],
+                f"{stem}/ci_high": interval[1],
                 f"{stem}/share_positive": 0.9,
                 f"{stem}/n_resamples": 100.0,
             }
@@ -48,6 +62,7 @@ def write_metrics(folder, joint, fixed=(-0.001, 0.001), control=None):
         ((0.001, 0.004), (-0.002, 0.002), True),
         ((-0.001, 0.004), (-0.002, 0.002), False),  # not found with the effect
         ((0.001, 0.004), (0.001, 0.003), False),  # "found" without it: not specific
+        ((0.001, 0.004), (-0.003, -0.001), True),  # worse without it: no improvement claimed
     ],
 )
 def test_check_reads_both_worlds_and_decides(tmp_path, on, off, passed):
@@ -55,8 +70,10 @@ def test_check_reads_both_worlds_and_decides(tmp_path, on, off, passed):
     b = write_metrics(tmp_path / "off", off)
     ok, text = check(a, b)
     assert ok is passed and ("PASSED" in text) is passed
-    assert "| baseline - unpredictability, two-stage |" in text
-    assert "| labels - unpredictability, weights fixed, Wilcoxon p |" in text
+    assert ("lies below 0" in text) is (off[1] < 0)
+    assert "| baseline - unpredictability, median, two-stage |" in text
+    assert "| baseline - unpredictability, mean, two-stage |" in text
+    assert "| labels - unpredictability, mean, weights fixed, Wilcoxon p |" in text
     assert main([str(a), str(b), "--out", str(tmp_path / "r.md")]) == (0 if passed else 1)
     assert (tmp_path / "r.md").read_text() == text
 
@@ -69,12 +86,41 @@ def test_the_two_stage_interval_decides_not_the_weights_fixed_one(tmp_path):
     assert check(a, b)[0] is True
 
 
+def test_beating_the_baseline_alone_is_not_an_effect_of_z(tmp_path):
+    # The aware reward beats the baseline in both worlds but the placebo in neither: its two
+    # extra features help whatever z they read. Found needs both; absent looks at the placebo.
+    a = write_metrics(tmp_path / "on", (0.002, 0.01), placebo=(-0.002, 0.003))
+    b = write_metrics(tmp_path / "off", (0.002, 0.01), placebo=(-0.002, 0.003))
+    ok, text = check(a, b)
+    assert ok is False and "the effect is not found" in text
+    assert "no effect of z is claimed" in text
+    c = write_metrics(tmp_path / "on2", (0.002, 0.01), placebo=(0.001, 0.004))
+    assert check(c, b)[0] is True
+
+
+def test_the_median_decides_unless_the_mean_is_asked_for(tmp_path):
+    # A few plans that switch local optimum pull the mean's interval below 0; the median's
+    # stays above it.
+    a = write_metrics(tmp_path / "on", (0.002, 0.01), joint_mean=(-0.03, 0.02))
+    b = write_metrics(tmp_path / "off", (-0.002, 0.002))
+    ok, text = check(a, b)
+    assert ok is True and "the median two-stage interval" in text
+    assert check(a, b, statistic="mean")[0] is False
+    assert main([str(a), str(b), "--statistic", "mean"]) == 1
+
+
 def test_a_world_without_the_two_stage_interval_is_bad_input(tmp_path, capsys):
     a = write_metrics(tmp_path / "on", (0.001, 0.004))
-    b = write_metrics(tmp_path / "off", None)
+    b = write_metrics(tmp_path / "off", None, placebo=None)
     assert main([str(a), str(b)]) == 2
     err = capsys.readouterr().err
     assert "two_stage.resamples" in err and "off/metrics.json" in err
+    assert "median in two_stage.statistics" in err
+    c = write_metrics(tmp_path / "off2", (0.001, 0.004), placebo=None)
+    assert main([str(a), str(c)]) == 2
+    assert "[placebo_shuffled, unpredictability] in two_stage.comparisons" in (
+        capsys.readouterr().err
+    )
 
 
 def test_check_names_a_folder_without_metrics(tmp_path, capsys):
@@ -99,6 +145,8 @@ def run_world(root, effect: bool) -> dict[str, float]:
                 "figures.scenarios=0",
                 "figures.animate=false",
                 "zigzag.enabled=false",
+                "two_stage.comparisons=[[baseline,unpredictability],"
+                "[placebo_shuffled,unpredictability]]",
             ],
         )
     return evaluate(to_plain(eval_cfg))
@@ -117,15 +165,16 @@ def worlds(tmp_path_factory):
     strict=True,
 )
 def test_the_planted_effect_is_found_with_it(worlds):
-    stem = "test/two_stage/baseline_vs_unpredictability"
-    assert worlds[True][f"{stem}/ci_low"] > 0, "with the effect the improvement is significant"
+    for reference in ("baseline", "placebo_shuffled"):
+        stem = f"test/two_stage_median/{reference}_vs_unpredictability"
+        assert worlds[True][f"{stem}/ci_low"] > 0, f"with the effect it beats {reference}"
 
 
 @pytest.mark.slow
 def test_without_the_effect_no_improvement_is_claimed(worlds):
-    stem = "test/two_stage/baseline_vs_unpredictability"
+    stem = "test/two_stage_median/placebo_shuffled_vs_unpredictability"
     off = worlds[False]
-    assert off[f"{stem}/ci_low"] <= 0 <= off[f"{stem}/ci_high"]
+    assert off[f"{stem}/ci_low"] <= 0, "without the effect z's reward does not beat the placebo"
 
 
 @pytest.mark.slow

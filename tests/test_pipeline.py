@@ -110,6 +110,8 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
         stem = f"test/two_stage/{pair}"
         assert metrics[f"{stem}/ci_low"] <= metrics[f"{stem}/ci_high"]
         assert metrics[f"{stem}/n_resamples"] == 10 and 0 <= metrics[f"{stem}/share_positive"] <= 1
+        median = f"test/two_stage_median/{pair}"
+        assert metrics[f"{median}/ci_low"] <= metrics[f"{median}/ci_high"]
     two_stage = (run_dir / "results" / "two_stage_test.md").read_text()
     assert "over training and test resamples" in two_stage
     resampled = run_dir / "plans" / "unpredictability-test-resampled.pt"
@@ -142,6 +144,31 @@ def test_evaluate_on_another_dataset_with_the_runs_rewards(trained):
     key = f"transfer/{out.name}/test/mee_w"
     assert metrics[key] > 0 and metrics[key] != metrics["test/mee_w"]
     assert (data_dir / "synthetic" / "seed1_effectTrue" / "trajectories-t0.txt").is_file()
+
+
+def test_well_specified_check_on_the_runs_own_predictor_z(trained):
+    # The whole pipeline but the drivers: draws around the plans of a z-aware reward on the
+    # predictor's z. On the tiny world only the mechanics are checked (both statistics, the
+    # learned weights in theta*'s units); the README gives the full-size numbers.
+    from unpred.errors import DataError
+    from unpred.evaluation.well_specified import check
+
+    run_dir, _, _ = trained
+    passed, text, numbers = check(run_dir, theta_pz=3.0, resamples=3, z="observed")
+    assert isinstance(passed, bool) and "z: observed" in text and "vs placebo" in text
+    assert set(numbers["comparisons"]) == {"baseline", "placebo"}
+    for comparison in numbers["comparisons"].values():
+        assert set(comparison["two_stage"]) == {"mean", "median"}
+        assert comparison["two_stage"]["median"]["n_resamples"] == 3
+    theta = numbers["theta"]
+    assert [len(theta[m]) for m in ("baseline", "z_observed", "placebo")] == [5, 7, 7]
+    assert numbers["theta_star"][5:] == [3.0, 0.0]
+    assert all(w >= 0 for values in theta.values() for w in values)
+    assert theta["placebo"] != theta["z_observed"]  # the shuffled z is another feature
+    with pytest.raises(DataError, match="no 'labels' z source"):
+        check(run_dir, z="labels", resamples=2)
+    with pytest.raises(DataError, match=r"\['t_p'\] change the baseline features"):
+        check(run_dir, z="observed", resamples=2, feature_overrides={"t_p": 2.0})
 
 
 def test_rerun_reuses_every_stage(trained):

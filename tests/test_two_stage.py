@@ -46,6 +46,23 @@ def test_training_variability_widens_the_interval_and_is_seeded():
     assert two_stage_interval(shifted, seed=1) != wide
 
 
+def test_the_median_resists_a_few_forked_plans_and_uses_the_same_draws():
+    # 95 % of the lane changes gain 1 cm; 5 % switch local optimum and lose 0.5 m. The mean
+    # of the differences is negative, the typical lane change's is +1 cm.
+    gen = np.random.default_rng(6)
+    d = np.where(gen.random((200, 300)) < 0.05, -0.5, 0.01) + gen.normal(0, 0.002, (200, 300))
+    mean = two_stage_interval(d, seed=0)
+    median = two_stage_interval(d, seed=0, statistic="median")
+    assert mean["ci_high"] < 0 < median["ci_low"] and median["ci_high"] < 0.02
+    assert (mean["statistic"], median["statistic"]) == ("mean", "median")
+    # Without test noise the median of row b is its constant: the interval is that of s.
+    s = gen.normal(0.01, 0.02, size=400)
+    flat = two_stage_interval(np.repeat(s[:, None], 30, axis=1), seed=3, statistic="median")
+    assert flat["ci_low"] == pytest.approx(np.percentile(s, 2.5), abs=1e-15)
+    with pytest.raises(DataError, match="statistic"):
+        two_stage_interval(d, statistic="mode")
+
+
 def test_degenerate_and_bad_input():
     assert np.isnan(two_stage_interval(np.zeros((1, 5)))["ci_low"])
     with pytest.raises(DataError, match=r"\(B, N\)"):

@@ -64,11 +64,15 @@ class FeatureConfig:
       of travel scores e^-1 and two seconds e^-4: the usual 1-2 s time-headway range.
     - c = 1.0 /rad: a car 20 m ahead in the next lane (a ~ 0.18 rad) keeps h1 ~ 0.83,
       one at 45 degrees 0.46.
-    - c_p, c_f = 2e4 m^2/m^2: z from a 0.2 s look-back is centimetres (steady cars ~0.02 m,
-      erratic ones ~0.04-0.2 m), and c z^2 is subtracted from squared gaps of hundreds of
-      m^2 (a 1 s gap at 25 m/s is 625 m^2): z = 0.02 m removes 8 m^2, z = 0.05 m 50 m^2 and
-      z = 0.2 m 800 m^2, so only clearly unpredictable neighbours look closer. With the
-      paper-sized c of tens, phi_pz and phi_fz are copies of phi_p and phi_f.
+    - c_p, c_f = 2e4 m^2/m^2: z from a 0.2 s look-back is centimetres, and c z^2 is
+      subtracted from squared gaps of hundreds of m^2 (a 1 s gap at 25 m/s is 625 m^2):
+      z = 0.02 m removes 8 m^2, z = 0.05 m 50 m^2 and z = 0.2 m 800 m^2, so only clearly
+      unpredictable neighbours look closer. With the paper-sized c of tens, phi_pz and phi_fz
+      are copies of phi_p and phi_f. In the synthetic worlds the predictor's z averages
+      0.032 m for steady neighbours and 0.040-0.052 m for erratic ones, and at 2e4 phi_pz is
+      then within 3-8 % of phi_p: a reward-form effect planted on that z is absorbed by
+      theta_p. c_p of about 3e5 makes the z features distinct there (README, "The
+      well-specified check"); the default is kept until a sweep (SPEC 9) chooses.
     - speed_floor = 0.5 m/s keeps t^2 s(v)^2 away from 0 in stopped traffic.
     - eps_distance = 0.1 m, eps_angle = 0.05 rad: the smooth |.| differs from |.| by less
       than eps; gate_width = 0.1 rad: the logistic gate goes from 0.83 to 0.17 over

@@ -8,8 +8,15 @@ significantly with it, and not without it.
 reads the two evaluated run folders' ``metrics.json``. "Significantly" is judged by the
 two-stage interval of MEE_w - MEE_w+ (:mod:`unpred.evaluation.two_stage`: over resamples of the
 training demonstrations and of the test trajectories), which evaluate.py writes for the
-comparisons of ``two_stage`` in conf/evaluate.yaml: the improvement is found when its interval
-lies above 0, and absent when it contains 0. The per-trajectory paired intervals (test
+comparisons of ``two_stage`` in conf/evaluate.yaml (it needs ``[baseline, unpredictability]``
+and ``[placebo_shuffled, unpredictability]``). With the effect, the aware reward must beat
+both the baseline and the shuffled placebo (intervals above 0); without it, it must not beat
+the placebo (SPEC 10: not significantly better). Beating the baseline alone is not taken as
+an effect of z: two extra features can absorb some of the baseline's misfit whatever z they
+read, the paper's own caveat, and only the placebo separates that flexibility from z's
+information. The interval is that of the median difference by
+default (``--statistic mean`` for the mean): a few plans that switch local optimum dominate
+the mean of a few hundred differences. The per-trajectory paired intervals (test
 trajectories resampled, weights fixed) of every comparison of ``paired_{split}`` are printed
 beside it; they do not decide, because they count any two different weight vectors as
 different rewards (see that module).
@@ -38,6 +45,9 @@ import torch
 from unpred.artefacts import atomic_write_text
 from unpred.errors import DataError, UnpredError
 from unpred.pipeline.models import AWARE, BASELINE
+
+PLACEBO = "placebo_shuffled"
+"""The control the check needs besides the baseline: z shuffled across neighbours."""
 
 log = logging.getLogger(__name__)
 
@@ -74,16 +84,22 @@ def _comparisons(metrics: dict[str, float], split: str) -> dict[tuple[str, str],
     return out
 
 
-def _two_stage(metrics: dict[str, float], split: str) -> dict[tuple[str, str], dict]:
-    """(a, b) -> {low, high, share, n_resamples} of every two-stage interval of ``split``."""
+def _two_stage(
+    metrics: dict[str, float], split: str, statistic: str = "mean"
+) -> dict[tuple[str, str], dict]:
+    """(a, b) -> {point, low, high, share, n_resamples} of every two-stage interval of
+    ``split`` for ``statistic`` (point: NaN in folders evaluated before it was stored)."""
+    from unpred.pipeline.two_stage import metric_group
+
     out = {}
-    head = f"{split}/two_stage/"
+    head = f"{split}/{metric_group(statistic)}/"
     for key in metrics:
         if key.startswith(head) and key.endswith("/ci_low"):
             pair = key[len(head) : -len("/ci_low")]
             a, b = pair.split("_vs_", 1)
             stem = head + pair
             out[(a, b)] = {
+                "point": metrics.get(f"{stem}/point", math.nan),
                 "low": metrics[f"{stem}/ci_low"],
                 "high": metrics[f"{stem}/ci_high"],
                 "share": metrics[f"{stem}/share_positive"],
@@ -98,11 +114,11 @@ def _cell(c: dict | None) -> str:
     return f"{c['mean']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], p = {c['p']:.2g}"
 
 
-def _two_stage_cell(point: dict | None, c: dict | None) -> str:
-    if c is None or point is None:
+def _two_stage_cell(c: dict | None) -> str:
+    if c is None:
         return "–"
     return (
-        f"{point['mean']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], "
+        f"{c['point']:+.4f} [{c['low']:+.4f}, {c['high']:+.4f}], "
         f"> 0 in {100 * c['share']:.0f} % of {c['n_resamples']}"
     )
 
@@ -163,39 +179,53 @@ def involved_breakdown(run_dir: Path, split: str, seed: int = 0) -> dict[str, di
     return out
 
 
-def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
-    """(passed, Markdown report) of the known-answer check on two evaluated run folders."""
+def check(
+    on_dir: Path, off_dir: Path, split: str = "test", statistic: str = "median"
+) -> tuple[bool, str]:
+    """(passed, Markdown report) of the known-answer check on two evaluated run folders;
+    decided on the two-stage interval of ``statistic`` (mean or median)."""
     on_metrics, off_metrics = _metrics(on_dir), _metrics(off_dir)
     on, off = _comparisons(on_metrics, split), _comparisons(off_metrics, split)
-    on2, off2 = _two_stage(on_metrics, split), _two_stage(off_metrics, split)
-    main = (BASELINE, AWARE)
+    others = [s for s in ("median", "mean") if s != statistic]
+    joints = {
+        s: (_two_stage(on_metrics, split, s), _two_stage(off_metrics, split, s))
+        for s in (statistic, *others)
+    }
+    on2, off2 = joints[statistic]
+    main, control = (BASELINE, AWARE), (PLACEBO, AWARE)
     for name, table, joint, where in (
         ("effect on", on, on2, on_dir),
         ("effect off", off, off2, off_dir),
     ):
         if main not in table:
             raise DataError(f"no paired {split} statistics ({name}): run evaluate.py", file=where)
-        if main not in joint:
-            raise DataError(
-                f"no two-stage interval of {BASELINE} vs {AWARE} on {split} ({name}): run "
-                f"evaluate.py with two_stage.resamples > 0 and {split} in two_stage.splits",
-                file=Path(where) / "metrics.json",
-            )
-    found = on2[main]["low"] > 0
-    absent = off2[main]["low"] <= 0 <= off2[main]["high"]
+        for pair in (main, control):
+            if pair not in joint:
+                raise DataError(
+                    f"no two-stage interval ({statistic}) of {pair[0]} vs {pair[1]} on {split} "
+                    f"({name}): run evaluate.py with two_stage.resamples > 0, {split} in "
+                    f"two_stage.splits, {statistic} in two_stage.statistics and "
+                    f"[{pair[0]}, {pair[1]}] in two_stage.comparisons",
+                    file=Path(where) / "metrics.json",
+                )
+    # Found: the aware reward beats the baseline and the placebo. Absent: it does not beat the
+    # placebo; beating the baseline alone is the two extra features' flexibility.
+    found = on2[main]["low"] > 0 and on2[control]["low"] > 0
+    absent = off2[control]["low"] <= 0
     lines = [
         f"### Known-answer check ({split} lane changes, pooled)",
         "",
-        "| mean MEE_a - MEE_b (m) [95 % CI] | planted effect on | effect off |",
+        "| MEE_a - MEE_b (m) [95 % CI] | planted effect on | effect off |",
         "|---|---|---|",
     ]
-    for pair in dict.fromkeys([*on2, *off2]):
-        cells = [_two_stage_cell(t.get(pair), j.get(pair)) for t, j in ((on, on2), (off, off2))]
-        lines.append(f"| {pair[0]} - {pair[1]}, two-stage | {cells[0]} | {cells[1]} |")
+    for name, (j_on, j_off) in joints.items():
+        for pair in dict.fromkeys([*j_on, *j_off]):
+            cells = [_two_stage_cell(j.get(pair)) for j in (j_on, j_off)]
+            lines.append(f"| {pair[0]} - {pair[1]}, {name}, two-stage | {cells[0]} | {cells[1]} |")
     for pair in dict.fromkeys([*on, *off]):
         cells = [_cell(on.get(pair)), _cell(off.get(pair))]
         lines.append(
-            f"| {pair[0]} - {pair[1]}, weights fixed, Wilcoxon p | {cells[0]} | {cells[1]} |"
+            f"| {pair[0]} - {pair[1]}, mean, weights fixed, Wilcoxon p | {cells[0]} | {cells[1]} |"
         )
     try:
         parts = {w: involved_breakdown(d, split) for w, d in (("on", on_dir), ("off", off_dir))}
@@ -208,21 +238,34 @@ def check(on_dir: Path, off_dir: Path, split: str = "test") -> tuple[bool, str]:
                 f"{_cell(parts[w][group])} (n = {parts[w][group]['n']})" for w in ("on", "off")
             ]
             lines.append(
-                f"| {BASELINE} - {AWARE}, weights fixed, {group} | {cells[0]} | {cells[1]} |"
+                f"| {BASELINE} - {AWARE}, mean, weights fixed, {group} | {cells[0]} | {cells[1]} |"
             )
     lines += [
         "",
         "Two-stage: over joint resamples of the training demonstrations and the test "
-        "trajectories (the check's criterion); weights fixed: over test trajectories only.",
+        f"trajectories (the check's criterion: the {statistic}); weights fixed: over test "
+        "trajectories only.",
         "",
-        f"- with the effect, the improvement of {AWARE} over {BASELINE} is "
-        + ("significant (two-stage interval above 0)." if found else "not significant."),
-        "- without it, its two-stage interval "
-        + ("contains 0." if absent else "does not contain 0."),
+        f"- with the effect, the {statistic} two-stage interval of {AWARE}'s improvement over "
+        f"{BASELINE} {position(on2[main]['low'], on2[main]['high'])}, over {PLACEBO} "
+        f"{position(on2[control]['low'], on2[control]['high'])}: the effect is "
+        + ("found." if found else "not found."),
+        f"- without it, over {PLACEBO} it {position(off2[control]['low'], off2[control]['high'])}"
+        f", over {BASELINE} {position(off2[main]['low'], off2[main]['high'])}: "
+        + ("no effect of z is claimed." if absent else "an effect of z is claimed."),
         f"- check: {'PASSED' if found and absent else 'FAILED'}.",
         "",
     ]
     return found and absent and not math.isnan(on2[main]["low"]), "\n".join(lines)
+
+
+def position(low: float, high: float) -> str:
+    """Where an interval lies relative to 0, in words."""
+    if low > 0:
+        return "lies above 0"
+    if high < 0:
+        return "lies below 0 (the aware reward fits worse)"
+    return "contains 0"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -230,9 +273,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("effect_on", type=Path, help="run folder of the world with the effect")
     parser.add_argument("effect_off", type=Path, help="run folder of the world without it")
     parser.add_argument("--split", default="test")
+    parser.add_argument("--statistic", choices=("median", "mean"), default="median")
     parser.add_argument("--out", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
-    return run_check(lambda: check(args.effect_on, args.effect_off, args.split), args.out)
+    return run_check(
+        lambda: check(args.effect_on, args.effect_off, args.split, args.statistic), args.out
+    )
 
 
 def run_check(check: Callable[[], tuple[bool, str]], out: Path | None) -> int:

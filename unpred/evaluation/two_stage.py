@@ -23,6 +23,13 @@ The two-stage bootstrap resamples both. For b = 1..B:
 The percentile interval of the B means is the two-stage interval; ``share_positive`` is the
 fraction of them above 0 (b beats a in that share of the joint resamples). The point estimate
 stays the mean difference of the plans under the fitted weights.
+
+``statistic="median"`` takes the median of d^b[i^b] instead of the mean (same draws). MEE
+differences are heavy-tailed: a plan sitting at a fork between two local optima of the reward
+(change lanes early or late, pass or fall back) can switch under a small change of theta and
+move by metres, so a few trajectories dominate the mean of a few hundred. The median is the
+location of the typical lane change's difference, the estimate that goes with the Wilcoxon
+signed-rank test of the paired tables, and it is what the known-answer checks decide on.
 """
 
 from __future__ import annotations
@@ -36,20 +43,27 @@ import torch
 from unpred.errors import DataError
 from unpred.evaluation.statistics import significance_sentence
 
+STATISTICS = {"mean": np.mean, "median": np.median}
+"""Location statistics of the resampled differences, by name."""
+
 
 def two_stage_interval(
     differences: torch.Tensor | np.ndarray,
     *,
     confidence: float = 0.95,
     seed: int = 0,
+    statistic: str = "mean",
 ) -> dict[str, Any]:
-    """Two-stage bootstrap interval of the mean of per-trajectory differences.
+    """Two-stage bootstrap interval of the mean (or median) of per-trajectory differences.
 
     differences (B, N): row b holds d^b, the per-trajectory differences of the plans under the
     weights of training resample b. Each row is resampled once over its N trajectories
-    (``numpy.random.default_rng(seed)``); returns n, n_resamples, confidence, ci_low, ci_high
-    (percentiles of the B resampled means), share_positive and resample_mean (their mean).
+    (``numpy.random.default_rng(seed)``; the draws do not depend on ``statistic``); returns
+    n, n_resamples, confidence, statistic, ci_low, ci_high (percentiles of the B resampled
+    statistics), share_positive and resample_mean (their mean).
     """
+    if statistic not in STATISTICS:
+        raise DataError(f"two-stage statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
     d = torch.as_tensor(differences, dtype=torch.float64).cpu().numpy()
     if d.ndim != 2:
         raise DataError(f"two-stage differences must be (B, N), got shape {d.shape}")
@@ -60,6 +74,7 @@ def two_stage_interval(
         "n": int(n),
         "n_resamples": int(b),
         "confidence": confidence,
+        "statistic": statistic,
         "ci_low": math.nan,
         "ci_high": math.nan,
         "share_positive": math.nan,
@@ -71,7 +86,7 @@ def two_stage_interval(
         raise DataError("two-stage differences contain non-finite values")
     rng = np.random.default_rng(seed)
     picks = rng.integers(0, n, size=(b, n))
-    means = np.take_along_axis(d, picks, axis=1).mean(axis=1)  # (B,)
+    means = STATISTICS[statistic](np.take_along_axis(d, picks, axis=1), axis=1)  # (B,)
     tail = 100.0 * (1.0 - confidence) / 2.0
     low, high = np.percentile(means, [tail, 100.0 - tail])
     out.update(
@@ -83,11 +98,14 @@ def two_stage_interval(
     return out
 
 
-def two_stage_verdict(a: str, b: str, mean_diff: float, stats: dict[str, Any]) -> str:
-    """One sentence: does b beat a over training and test resamples?"""
+def two_stage_verdict(a: str, b: str, point: float, stats: dict[str, Any]) -> str:
+    """One sentence: does b beat a over training and test resamples?
+
+    ``point``: the statistic of the differences of the plans under the fitted weights."""
     level = int(round(100 * float(stats["confidence"])))
     numbers = (
-        f"mean MEE_{a} - MEE_{b} = {mean_diff:.4f} m, two-stage {level} % CI "
+        f"{stats.get('statistic', 'mean')} MEE_{a} - MEE_{b} = {point:.4f} m, two-stage "
+        f"{level} % CI "
         f"[{stats['ci_low']:.4f}, {stats['ci_high']:.4f}], above 0 in "
         f"{100 * stats['share_positive']:.0f} % of {stats['n_resamples']} joint resamples, "
         f"n = {stats['n']}"

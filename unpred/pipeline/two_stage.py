@@ -7,7 +7,8 @@ the per-trajectory differences into an interval that covers the training sample'
 as well as the test sample's. The resampled MEEs of each model are cached in
 ``plans/{model}-{split}-resampled.pt`` (B, N), so a second comparison with the same model
 plans nothing again. Writes ``results/two_stage_{split}.{md,csv}`` and returns metrics
-``{split}/two_stage/{a}_vs_{b}/{ci_low,ci_high,share_positive,n_resamples}``.
+``{split}/two_stage/{a}_vs_{b}/{point,ci_low,ci_high,share_positive,n_resamples}`` for the mean and
+``{split}/two_stage_median/...`` for the median (``two_stage.statistics``).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from unpred.artefacts import (
 from unpred.data.scenarios import ScenarioBatch
 from unpred.errors import ConfigError
 from unpred.evaluation.metrics import mean_euclidean_error
-from unpred.evaluation.two_stage import two_stage_interval, two_stage_verdict
+from unpred.evaluation.two_stage import STATISTICS, two_stage_interval, two_stage_verdict
 from unpred.pipeline.cache import record
 from unpred.pipeline.models import model_specs
 from unpred.pipeline.stages import FittedReward, ScenarioSets, torch_device
@@ -130,6 +131,11 @@ def mee_under_weights(
     return torch.cat(rows).cpu() if rows else torch.zeros(0, n, dtype=torch.float64)
 
 
+def metric_group(statistic: str) -> str:
+    """The metrics group of ``statistic``: ``two_stage`` (mean) or ``two_stage_<statistic>``."""
+    return "two_stage" if statistic == "mean" else f"two_stage_{statistic}"
+
+
 def two_stage_report(
     eval_cfg: dict[str, Any],
     cfg: dict[str, Any],
@@ -152,6 +158,10 @@ def two_stage_report(
     specs = model_specs(cfg)
     seed = int(cfg["seed"])
     confidence = float(options.get("confidence", 0.95))
+    statistics = [str(s) for s in options.get("statistics") or ["mean"]]
+    unknown = [s for s in statistics if s not in STATISTICS]
+    if unknown:
+        raise ConfigError(f"two_stage.statistics: {unknown}; expected some of {sorted(STATISTICS)}")
     rows, lines, metrics = [], [], {}
     for pair in options.get("comparisons") or []:
         a, b = (str(m) for m in pair)
@@ -177,13 +187,18 @@ def two_stage_report(
             )
             for m in (a, b)
         }
-        stats = two_stage_interval(resampled[a] - resampled[b], confidence=confidence, seed=seed)
-        mean_diff = float((mee[a] - mee[b]).mean())
-        rows.append({"model_a": a, "model_b": b, "mean_diff": mean_diff, **stats})
-        lines.append(f"- {two_stage_verdict(a, b, mean_diff, stats)}")
-        stem = f"{split}/two_stage/{a}_vs_{b}"
-        for key in ("ci_low", "ci_high", "share_positive", "n_resamples"):
-            metrics[f"{stem}/{key}"] = float(stats[key])
+        differences = resampled[a] - resampled[b]
+        for statistic in statistics:
+            stats = two_stage_interval(
+                differences, confidence=confidence, seed=seed, statistic=statistic
+            )
+            point = float(STATISTICS[statistic]((mee[a] - mee[b]).numpy()))
+            rows.append({"model_a": a, "model_b": b, "point": point, **stats})
+            lines.append(f"- {two_stage_verdict(a, b, point, stats)}")
+            stem = f"{split}/{metric_group(statistic)}/{a}_vs_{b}"
+            metrics[f"{stem}/point"] = point
+            for key in ("ci_low", "ci_high", "share_positive", "n_resamples"):
+                metrics[f"{stem}/{key}"] = float(stats[key])
     title = f"## Two-stage bootstrap of the MEE differences on the {split} lane changes"
     intro = (
         "Each joint resample takes the weights learned on one bootstrap resample of the "
