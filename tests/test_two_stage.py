@@ -6,7 +6,11 @@ import pytest
 import scipy.stats
 
 from unpred.errors import DataError
-from unpred.evaluation.two_stage import two_stage_interval, two_stage_verdict
+from unpred.evaluation.two_stage import (
+    two_stage_interval,
+    two_stage_intervals,
+    two_stage_verdict,
+)
 from unpred.pipeline.stages import FittedReward
 from unpred.pipeline.two_stage import paired_resamples, resample_indices
 
@@ -61,6 +65,18 @@ def test_the_median_resists_a_few_forked_plans_and_uses_the_same_draws():
     assert flat["ci_low"] == pytest.approx(np.percentile(s, 2.5), abs=1e-15)
     with pytest.raises(DataError, match="statistic"):
         two_stage_interval(d, statistic="mode")
+
+
+def test_intervals_of_each_statistic_with_the_fitted_weights_point():
+    gen = np.random.default_rng(7)
+    resampled, fitted = gen.normal(0.0, 0.01, (50, 40)), gen.standard_t(2, 40)
+    out = two_stage_intervals(resampled, fitted, seed=2)
+    assert set(out) == {"mean", "median"}
+    assert out["mean"]["point"] == pytest.approx(fitted.mean())
+    assert out["median"]["point"] == pytest.approx(np.median(fitted))
+    for name in out:
+        expected = two_stage_interval(resampled, seed=2, statistic=name)
+        assert {k: out[name][k] for k in expected} == expected
 
 
 def test_degenerate_and_bad_input():

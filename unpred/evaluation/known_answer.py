@@ -44,6 +44,7 @@ import torch
 
 from unpred.artefacts import atomic_write_text
 from unpred.errors import DataError, UnpredError
+from unpred.evaluation.two_stage import STATISTICS
 from unpred.pipeline.models import AWARE, BASELINE
 
 PLACEBO = "placebo_shuffled"
@@ -186,10 +187,10 @@ def check(
     decided on the two-stage interval of ``statistic`` (mean or median)."""
     on_metrics, off_metrics = _metrics(on_dir), _metrics(off_dir)
     on, off = _comparisons(on_metrics, split), _comparisons(off_metrics, split)
-    others = [s for s in ("median", "mean") if s != statistic]
+    # The deciding statistic's rows first.
     joints = {
         s: (_two_stage(on_metrics, split, s), _two_stage(off_metrics, split, s))
-        for s in (statistic, *others)
+        for s in sorted(STATISTICS, key=lambda name: name != statistic)
     }
     on2, off2 = joints[statistic]
     main, control = (BASELINE, AWARE), (PLACEBO, AWARE)
@@ -208,10 +209,8 @@ def check(
                     f"[{pair[0]}, {pair[1]}] in two_stage.comparisons",
                     file=Path(where) / "metrics.json",
                 )
-    # Found: the aware reward beats the baseline and the placebo. Absent: it does not beat the
-    # placebo; beating the baseline alone is the two extra features' flexibility.
-    found = on2[main]["low"] > 0 and on2[control]["low"] > 0
-    absent = off2[control]["low"] <= 0
+    found, _ = effect_of_z(on2[main]["low"], on2[control]["low"])
+    _, absent = effect_of_z(off2[main]["low"], off2[control]["low"])
     lines = [
         f"### Known-answer check ({split} lane changes, pooled)",
         "",
@@ -259,6 +258,15 @@ def check(
     return found and absent and not math.isnan(on2[main]["low"]), "\n".join(lines)
 
 
+def effect_of_z(low_vs_baseline: float, low_vs_placebo: float) -> tuple[bool, bool]:
+    """(found, absent) from the lower ends of the aware reward's improvement intervals.
+
+    Found: it beats the baseline and the placebo. Absent: it does not beat the placebo;
+    beating the baseline alone is the two extra features' flexibility, whatever z they read.
+    """
+    return low_vs_baseline > 0 and low_vs_placebo > 0, not low_vs_placebo > 0
+
+
 def position(low: float, high: float) -> str:
     """Where an interval lies relative to 0, in words."""
     if low > 0:
@@ -273,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("effect_on", type=Path, help="run folder of the world with the effect")
     parser.add_argument("effect_off", type=Path, help="run folder of the world without it")
     parser.add_argument("--split", default="test")
-    parser.add_argument("--statistic", choices=("median", "mean"), default="median")
+    parser.add_argument("--statistic", choices=sorted(STATISTICS), default="median")
     parser.add_argument("--out", type=Path, default=None, help="also write the report here")
     args = parser.parse_args(argv)
     return run_check(

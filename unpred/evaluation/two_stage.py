@@ -98,6 +98,27 @@ def two_stage_interval(
     return out
 
 
+def two_stage_intervals(
+    resampled: torch.Tensor | np.ndarray,
+    fitted: torch.Tensor | np.ndarray,
+    statistics=tuple(STATISTICS),
+    *,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> dict[str, dict[str, Any]]:
+    """statistic -> {point, **two_stage_interval} for each of ``statistics``.
+
+    resampled (B, N): the per-trajectory differences under the weights of each training
+    resample; fitted (N,): those under the fitted weights, whose statistic is the point.
+    """
+    fitted = torch.as_tensor(fitted, dtype=torch.float64).cpu().numpy()
+    out = {}
+    for s in statistics:
+        interval = two_stage_interval(resampled, confidence=confidence, seed=seed, statistic=s)
+        out[s] = {"point": float(STATISTICS[s](fitted)), **interval}
+    return out
+
+
 def two_stage_verdict(a: str, b: str, point: float, stats: dict[str, Any]) -> str:
     """One sentence: does b beat a over training and test resamples?
 

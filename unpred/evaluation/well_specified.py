@@ -49,10 +49,10 @@ import torch
 from unpred.data.scenarios import ScenarioBatch
 from unpred.dynamics import rollout
 from unpred.errors import DataError
-from unpred.evaluation.known_answer import position, run_check
+from unpred.evaluation.known_answer import effect_of_z, position, run_check
 from unpred.evaluation.metrics import mean_euclidean_error
 from unpred.evaluation.statistics import paired_statistics
-from unpred.evaluation.two_stage import STATISTICS, two_stage_interval
+from unpred.evaluation.two_stage import STATISTICS, two_stage_intervals
 from unpred.features import BASELINE_FEATURES, FEATURE_NAMES
 from unpred.irl import combine
 from unpred.planner import PlannerConfig, plan
@@ -217,24 +217,21 @@ def check(
         del G, Hs
         thetas = torch.as_tensor(boot.theta_array(), dtype=torch.float64)
         boots[name] = mee_under_weights(sets["test"], reward, thetas, planner)
-    comparisons = {}
-    for reference in ("baseline", "placebo"):
-        differences = (mee[reference] - mee[aware]).numpy()
-        comparisons[reference] = {
+    comparisons = {
+        reference: {
             "paired": paired_statistics(mee[reference], mee[aware], seed=seed),
-            "two_stage": {
-                s: {
-                    "point": float(STATISTICS[s](differences)),
-                    **two_stage_interval(boots[reference] - boots[aware], seed=seed, statistic=s),
-                }
-                for s in STATISTICS
-            },
+            "two_stage": two_stage_intervals(
+                boots[reference] - boots[aware], mee[reference] - mee[aware], seed=seed
+            ),
         }
+        for reference in ("baseline", "placebo")
+    }
     effect = bool(theta_pz or theta_fz)
-    above = {r: c["two_stage"][statistic]["ci_low"] > 0 for r, c in comparisons.items()}
-    # Found: z's reward beats the baseline and the placebo. Absent: it does not beat the
-    # placebo; beating the baseline alone is the two extra features' flexibility.
-    passed = (above["baseline"] and above["placebo"]) if effect else not above["placebo"]
+    found, absent = effect_of_z(
+        comparisons["baseline"]["two_stage"][statistic]["ci_low"],
+        comparisons["placebo"]["two_stage"][statistic]["ci_low"],
+    )
+    passed = found if effect else absent
     numbers = {
         "z": z,
         "c_p": config.c_p,

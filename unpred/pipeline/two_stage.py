@@ -30,7 +30,7 @@ from unpred.artefacts import (
 from unpred.data.scenarios import ScenarioBatch
 from unpred.errors import ConfigError
 from unpred.evaluation.metrics import mean_euclidean_error
-from unpred.evaluation.two_stage import STATISTICS, two_stage_interval, two_stage_verdict
+from unpred.evaluation.two_stage import STATISTICS, two_stage_intervals, two_stage_verdict
 from unpred.pipeline.cache import record
 from unpred.pipeline.models import model_specs
 from unpred.pipeline.stages import FittedReward, ScenarioSets, torch_device
@@ -187,17 +187,18 @@ def two_stage_report(
             )
             for m in (a, b)
         }
-        differences = resampled[a] - resampled[b]
-        for statistic in statistics:
-            stats = two_stage_interval(
-                differences, confidence=confidence, seed=seed, statistic=statistic
-            )
-            point = float(STATISTICS[statistic]((mee[a] - mee[b]).numpy()))
-            rows.append({"model_a": a, "model_b": b, "point": point, **stats})
-            lines.append(f"- {two_stage_verdict(a, b, point, stats)}")
+        intervals = two_stage_intervals(
+            resampled[a] - resampled[b],
+            mee[a] - mee[b],
+            statistics,
+            confidence=confidence,
+            seed=seed,
+        )
+        for statistic, stats in intervals.items():
+            rows.append({"model_a": a, "model_b": b, **stats})
+            lines.append(f"- {two_stage_verdict(a, b, stats['point'], stats)}")
             stem = f"{split}/{metric_group(statistic)}/{a}_vs_{b}"
-            metrics[f"{stem}/point"] = point
-            for key in ("ci_low", "ci_high", "share_positive", "n_resamples"):
+            for key in ("point", "ci_low", "ci_high", "share_positive", "n_resamples"):
                 metrics[f"{stem}/{key}"] = float(stats[key])
     title = f"## Two-stage bootstrap of the MEE differences on the {split} lane changes"
     intro = (
