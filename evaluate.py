@@ -7,14 +7,14 @@ figures and TensorBoard in the run folder.
 import hydra
 from omegaconf import DictConfig
 
-from unpred.cli import CONF_DIR, exits_cleanly, to_plain
-from unpred.pipeline.run import evaluate
+from unpred.jobs import evaluate_job
+from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
 
 
 @hydra.main(config_path=CONF_DIR, config_name="evaluate", version_base="1.3")
 @exits_cleanly
 def main(cfg: DictConfig) -> None:
-    evaluate(to_plain(cfg))
+    evaluate_job(to_plain(cfg))
 
 
 if __name__ == "__main__":

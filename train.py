@@ -10,14 +10,14 @@ Returns the training MEE of the unpredictability-aware reward, so sweepers can m
 import hydra
 from omegaconf import DictConfig
 
-from unpred.cli import CONF_DIR, exits_cleanly, to_plain
-from unpred.pipeline.run import train
+from unpred.jobs import train_job
+from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
 
 
 @hydra.main(config_path=CONF_DIR, config_name="train", version_base="1.3")
 @exits_cleanly
 def main(cfg: DictConfig) -> float:
-    return train(to_plain(cfg))
+    return train_job(to_plain(cfg))
 
 
 if __name__ == "__main__":

@@ -21,9 +21,9 @@ import torch
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.derivatives import feature_derivatives
-from unpred.dynamics import rollout
-from unpred.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.derivatives import feature_derivatives
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
 
 LANE = 3.7
 

@@ -6,7 +6,7 @@
 Both run in this process on the same demonstrations: G, Hs of the seven features at the human
 actions of ``--n`` hand-made lane changes (``bench_likelihood.real_derivatives``), fitted once
 by ``fit_irl``. The reference refits the IRL on ``--refits`` resamples
-(``unpred.irl_uncertainty.bootstrap_theta``, warm-started); the fast path takes
+(``unpred.irl.uncertainty.bootstrap_theta``, warm-started); the fast path takes
 ``--resamples`` one-step resamples (``linearised_bootstrap``). Prints seconds per resample of
 each, their ratio, the full-fit time and torch.get_num_threads(); ``--json`` writes them.
 """
@@ -24,9 +24,9 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_likelihood import real_derivatives  # noqa: E402
 
-from unpred.features import FEATURE_NAMES  # noqa: E402
 from unpred.irl import IRLConfig, fit_irl  # noqa: E402
-from unpred.irl_uncertainty import bootstrap_theta, linearised_bootstrap  # noqa: E402
+from unpred.irl.uncertainty import bootstrap_theta, linearised_bootstrap  # noqa: E402
+from unpred.reward.features import FEATURE_NAMES  # noqa: E402
 
 
 def main() -> None:

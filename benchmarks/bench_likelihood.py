@@ -7,7 +7,7 @@
 Both run in this process on the same N combined Hessians A = -(sum_j theta_j H_j) + theta_r I
 (D = 2K = 140, p = 7 features). ``--source real`` (default) takes the per-feature G and H_j of
 the seven features at hand-made lane changes (tests/scenario_factory.py) from
-``unpred.derivatives.feature_derivatives``; ``--source random`` draws G ~ N(0, 1) and
+``unpred.reward.derivatives.feature_derivatives``; ``--source random`` draws G ~ N(0, 1) and
 H_j = -X X^T / D with X (D, 20), low rank and negative semidefinite, plus -2 on the diagonal
 entries of the action the feature acts on (like phi_v, phi_a). theta = 1; theta_r is twice the
 smallest value making every A positive definite, so every factorisation runs to completion
@@ -53,9 +53,14 @@ def real_derivatives(n: int, k: int, seed: int = 0) -> tuple[torch.Tensor, torch
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
     from scenario_factory import lane_change_batch
 
-    from unpred.derivatives import feature_derivatives
-    from unpred.dynamics import rollout
-    from unpred.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+    from unpred.reward.derivatives import feature_derivatives
+    from unpred.reward.dynamics import rollout
+    from unpred.reward.features import (
+        FEATURE_NAMES,
+        FeatureConfig,
+        FeatureNormaliser,
+        compute_features,
+    )
 
     scene = lane_change_batch(n=n, k=k, seed=seed)
     config = FeatureConfig()

@@ -20,9 +20,9 @@ from pathlib import Path
 import torch
 from hydra import compose, initialize_config_dir
 
-from unpred.cli import CONF_DIR, to_plain
+from unpred.jobs import evaluate_job, train_job
 from unpred.pipeline import cache
-from unpred.pipeline.run import evaluate, train
+from unpred.utils.cli import CONF_DIR, to_plain
 
 
 def main() -> None:
@@ -38,9 +38,9 @@ def main() -> None:
             eval_cfg = to_plain(compose("evaluate", overrides=[f"run_dir={tmp}/run"]))
         cache.STAGE_LOG.clear()
         start = time.perf_counter()
-        train(train_cfg)
+        train_job(train_cfg)
         train_seconds = time.perf_counter() - start
-        evaluate(eval_cfg)
+        evaluate_job(eval_cfg)
         total = time.perf_counter() - start
 
     stages = [

@@ -28,10 +28,10 @@ import torch
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.dynamics import rollout
-from unpred.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
-from unpred.planner import PlannerConfig, ScenarioObjective, plan, start_actions
-from unpred.reward import LinearReward
+from unpred.planning.planner import PlannerConfig, ScenarioObjective, plan, start_actions
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.linear import LinearReward
 
 M = 4
 GRAD_TOL = 1e-6

@@ -36,7 +36,7 @@ from omegaconf import OmegaConf
 
 from unpred.data.extract import build_scenarios
 from unpred.data.lane_changes import find_lane_changes
-from unpred.data.ngsim import read_ngsim
+from unpred.data.readers.ngsim import read_ngsim
 from unpred.data.report import DataReport
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.smoothing import smooth_tracks
@@ -45,8 +45,8 @@ from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule
 from unpred.predictor.lit import LitPredictor
 from unpred.predictor.samples import SamplingConfig, TrackIndex
-from unpred.predictor.train import EVALUATION, STAGE_DIR, train_or_load_predictor
-from unpred.unpredictability import compute_z, compute_z_reference
+from unpred.predictor.training import EVALUATION, STAGE_DIR, train_or_load_predictor
+from unpred.unpredictability.measure import compute_z, compute_z_reference
 
 log = logging.getLogger("bench_predictor")
 CONF = Path(__file__).resolve().parents[1] / "conf"

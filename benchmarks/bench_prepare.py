@@ -26,7 +26,7 @@ import torch
 
 from unpred.data.extract import build_scenarios
 from unpred.data.lane_changes import find_lane_changes
-from unpred.data.ngsim import read_ngsim
+from unpred.data.readers.ngsim import read_ngsim
 from unpred.data.report import DataReport
 from unpred.data.smoothing import smooth_tracks
 

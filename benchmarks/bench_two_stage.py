@@ -7,7 +7,7 @@ Both run in this process on the same ``--n`` scenes (``bench_planner.realistic_s
 same ``--resamples`` weight vectors (the 7-feature reward of ``bench_planner.fitted_reward``,
 each weight scaled by an independent log-normal factor, as a bootstrap of theta spreads them).
 The fast path stacks the scenes once per weight vector and plans them in one call with
-per-scenario weights (``plan(..., theta=...)``, what ``unpred.pipeline.two_stage`` does); the
+per-scenario weights (``plan(..., theta=...)``, what ``unpred.experiments.two_stage`` does); the
 reference calls the planner once per weight vector. Prints seconds per resample of each, their
 ratio, how many plans differ by more than 1 cm between the two (and the largest gap) and
 torch.get_num_threads().
@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_planner import fitted_reward, realistic_scenes  # noqa: E402
 
 from unpred.data.scenarios import ScenarioBatch  # noqa: E402
-from unpred.planner import PlannerConfig, plan  # noqa: E402
+from unpred.planning.planner import PlannerConfig, plan  # noqa: E402
 
 
 def main() -> None:

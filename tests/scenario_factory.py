@@ -14,7 +14,7 @@ import torch
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.dynamics import rollout
+from unpred.reward.dynamics import rollout
 
 LANE = 3.7
 M = 4

@@ -6,8 +6,7 @@ import math
 import pandas as pd
 import pytest
 
-from unpred.errors import ConfigError
-from unpred.evaluation.aggregate import (
+from unpred.experiments.aggregate import (
     best_job,
     collect_jobs,
     flatten_metrics,
@@ -15,6 +14,7 @@ from unpred.evaluation.aggregate import (
     parse_override,
     write_summary,
 )
+from unpred.utils.errors import ConfigError
 
 T_P = "reward.feature_config.t_p"
 C = "reward.feature_config.c"

@@ -3,14 +3,14 @@
 import pytest
 import torch
 
-from unpred.artefacts import (
+from unpred.utils.artefacts import (
     atomic_write_text,
     fingerprint,
     load_tensors,
     save_tensors,
     stored_fingerprint,
 )
-from unpred.errors import StaleArtefactError
+from unpred.utils.errors import StaleArtefactError
 
 
 def test_atomic_write_keeps_previous_file_when_writing_fails(tmp_path):

@@ -8,11 +8,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import OmegaConf, open_dict
 
-from unpred.cli import CONF_DIR
-from unpred.features import FeatureConfig
 from unpred.irl import IRLConfig
 from unpred.pipeline.models import model_specs
-from unpred.planner import PlannerConfig
+from unpred.planning.planner import PlannerConfig
+from unpred.reward.features import FeatureConfig
+from unpred.utils.cli import CONF_DIR
 
 GROUPS = {
     name: sorted(p.stem for p in (Path(CONF_DIR) / name).glob("[!_]*.yaml"))

@@ -8,17 +8,17 @@ from scenario_factory import LANE, lane_change_batch
 
 from unpred import derivatives
 from unpred.data.scenarios import PRECEDING_SLOTS
-from unpred.derivatives import feature_derivatives
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError
-from unpred.features import (
+from unpred.reward.derivatives import feature_derivatives
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import (
     FEATURE_NAMES,
     FeatureConfig,
     FeatureNormaliser,
     compute_features,
     step_context,
 )
-from unpred.reward import LinearReward, summed_features
+from unpred.reward.linear import LinearReward, summed_features
+from unpred.utils.errors import ConfigError
 
 K = 10
 

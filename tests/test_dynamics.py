@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from unpred.dynamics import rollout
+from unpred.reward.dynamics import rollout
 
 
 def euler_loop(x0: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:

@@ -19,7 +19,7 @@ from unpred.data.report import DataReport
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.data.smoothing import smooth_tracks
 from unpred.data.tracks import DT
-from unpred.errors import DataError
+from unpred.utils.errors import DataError
 
 SLOPE = 0.02
 ALONG = 1.0 / math.sqrt(1.0 + SLOPE**2)  # dy per metre driven along the lane

@@ -10,9 +10,8 @@ import pytest
 import torch
 from scenario_factory import lane_change_batch, scene_from_parts
 
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError, DataError
-from unpred.features import (
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import (
     BASELINE_FEATURES,
     FEATURE_NAMES,
     FeatureConfig,
@@ -20,7 +19,8 @@ from unpred.features import (
     compute_features,
     feature_indices,
 )
-from unpred.reward import LinearReward
+from unpred.reward.linear import LinearReward
+from unpred.utils.errors import ConfigError, DataError
 
 # The hand-computed cases use c_p = c_f = 50 (the shrink c z^2 stays below the squared gaps).
 PAPER = FeatureConfig(form="paper", c_p=50.0, c_f=50.0)
@@ -282,7 +282,7 @@ def test_normaliser_fit_apply_and_round_trip(caplog):
     gen = torch.Generator().manual_seed(0)
     raw = torch.randn(4, 5, 7, generator=gen, dtype=torch.float64)
     raw[..., 4] = -0.25  # e.g. no follower anywhere: constant
-    with caplog.at_level(logging.WARNING, logger="unpred.features"):
+    with caplog.at_level(logging.WARNING, logger="unpred.reward.features"):
         norm = FeatureNormaliser.fit(raw)
     assert "phi_f" in caplog.text
     out = norm.apply(raw)

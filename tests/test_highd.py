@@ -14,10 +14,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from unpred.data.highd import LOWER, UPPER, Carriageway, read_highd, resample_tracks
+from unpred.data.readers.highd import LOWER, UPPER, Carriageway, read_highd, resample_tracks
 from unpred.data.report import DataReport
 from unpred.data.tracks import TRACK_DTYPES
-from unpred.errors import DataError
+from unpred.utils.errors import DataError
 
 UPPER_MARKS = np.array([8.51, 12.59, 16.43, 20.38])
 LOWER_MARKS = np.array([24.10, 28.02, 31.95, 35.91])

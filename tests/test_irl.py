@@ -12,10 +12,6 @@ import torch
 from scenario_factory import lane_change_batch
 from torch.func import hessian, jacrev, vmap
 
-from unpred.derivatives import feature_derivatives
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError, DataError
-from unpred.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
 from unpred.irl import (
     IRLConfig,
     best_scale,
@@ -26,9 +22,13 @@ from unpred.irl import (
     null_direction,
     smallest_regulariser,
 )
-from unpred.irl_sampling import sample_laplace_demonstrations
-from unpred.planner import PlannerConfig, plan
-from unpred.reward import LinearReward
+from unpred.irl.sampling import sample_laplace_demonstrations
+from unpred.planning.planner import PlannerConfig, plan
+from unpred.reward.derivatives import feature_derivatives
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.linear import LinearReward
+from unpred.utils.errors import ConfigError, DataError
 
 F64 = torch.float64
 

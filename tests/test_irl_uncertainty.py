@@ -11,11 +11,9 @@ import pandas as pd
 import pytest
 import torch
 
-from unpred.errors import ConfigError, DataError
-from unpred.features import BASELINE_FEATURES, FEATURE_NAMES
 from unpred.irl import IRLConfig, IRLResult, fit_irl, laplace_log_likelihood, laplace_value_and_grad
-from unpred.irl_sampling import sample_laplace_demonstrations
-from unpred.irl_uncertainty import (
+from unpred.irl.sampling import sample_laplace_demonstrations
+from unpred.irl.uncertainty import (
     TABLE_COLUMNS,
     BootstrapResult,
     bootstrap_theta,
@@ -25,6 +23,8 @@ from unpred.irl_uncertainty import (
     weight_correlations,
     weight_table,
 )
+from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES
+from unpred.utils.errors import ConfigError, DataError
 
 F64 = torch.float64
 THETA_STAR = [1.0, 2.0, 0.5]
@@ -208,7 +208,7 @@ def test_bootstrap_is_reproducible_and_depends_on_the_seed():
 
 
 def test_bootstrap_counts_and_leaves_out_failed_refits(monkeypatch):
-    import unpred.irl_uncertainty as module
+    import unpred.irl.uncertainty as module
 
     calls = []
 

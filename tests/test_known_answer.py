@@ -10,9 +10,9 @@ import json
 import pytest
 from hydra import compose, initialize_config_dir
 
-from unpred.cli import CONF_DIR, to_plain
-from unpred.evaluation.known_answer import check, main
-from unpred.pipeline.run import evaluate, train
+from unpred.experiments.known_answer import check, main
+from unpred.jobs import evaluate_job, train_job
+from unpred.utils.cli import CONF_DIR, to_plain
 
 
 def write_metrics(
@@ -137,7 +137,7 @@ def run_world(root, effect: bool) -> dict[str, float]:
         f"paths.data_dir={root / 'data'}",
     ]
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        train(to_plain(compose("train", overrides=overrides)))
+        train_job(to_plain(compose("train", overrides=overrides)))
         eval_cfg = compose(
             "evaluate",
             overrides=[
@@ -149,7 +149,7 @@ def run_world(root, effect: bool) -> dict[str, float]:
                 "[placebo_shuffled,unpredictability]]",
             ],
         )
-    return evaluate(to_plain(eval_cfg))
+    return evaluate_job(to_plain(eval_cfg))
 
 
 @pytest.fixture(scope="module")
@@ -195,7 +195,7 @@ def test_involved_lane_changes_match_the_ground_truth_nearest_in_frame(tmp_path)
     sys.path.insert(0, str(Path(__file__).parent))
     from scenario_factory import lane_change_batch
 
-    from unpred.evaluation.known_answer import involved_lane_changes
+    from unpred.experiments.known_answer import involved_lane_changes
 
     scenes = lane_change_batch(n=4, k=5)
     scenes.period = ["t0", "t0", "t0", "t1"]

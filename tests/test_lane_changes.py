@@ -6,7 +6,7 @@ import pytest
 
 from unpred.data.lane_changes import LANE_CHANGE_COLUMNS, find_lane_changes
 from unpred.data.report import DataReport
-from unpred.errors import ConfigError
+from unpred.utils.errors import ConfigError
 
 
 def track(lanes: list[tuple[int, int]], vid: int = 1, period: str = "t0", first: int = 0):

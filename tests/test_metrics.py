@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from unpred.errors import DataError
 from unpred.evaluation import mean_euclidean_error, table_row, weighted_average_row
+from unpred.utils.errors import DataError
 
 
 def states(points):

@@ -11,10 +11,10 @@ import pandas as pd
 import pytest
 
 from unpred.data.lanes import check_boundaries, infer_lanes
-from unpred.data.ngsim import read_ngsim
+from unpred.data.readers.ngsim import read_ngsim
 from unpred.data.report import DataReport
 from unpred.data.tracks import FEET, TRACK_COLUMNS, TRACK_DTYPES
-from unpred.errors import ConfigError, DataError
+from unpred.utils.errors import ConfigError, DataError
 
 US101_EDGES_FT = [0, 12, 24, 36, 48, 60, 72]
 
@@ -223,7 +223,7 @@ def test_subset_odd_capitalisation(ngsim_dir: Path):
 
 
 def test_real_us101_slice_values(ngsim_dir: Path, caplog):
-    with caplog.at_level(logging.WARNING, logger="unpred.data.ngsim"):
+    with caplog.at_level(logging.WARNING, logger="unpred.data.readers.ngsim"):
         tracks, report = read(ngsim_dir / "us101_0750_slice.csv", lane_boundaries_ft=US101_EDGES_FT)
     assert "lanes are inferred from Local_X" in caplog.text
     assert_canonical(tracks)

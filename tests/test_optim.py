@@ -5,14 +5,14 @@ import math
 import pytest
 import torch
 
-from unpred.errors import ConfigError
-from unpred.optim import (
+from unpred.planning.optimisers import (
     Status,
     _strong_wolfe,
     autograd_hessian,
     lbfgs_maximise,
     newton_maximise,
 )
+from unpred.utils.errors import ConfigError
 
 F64 = torch.float64
 

@@ -16,9 +16,9 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from unpred.cli import CONF_DIR, to_plain
+from unpred.jobs import evaluate_job, train_job
 from unpred.pipeline import cache
-from unpred.pipeline.run import evaluate, train
+from unpred.utils.cli import CONF_DIR, to_plain
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -61,7 +61,7 @@ def trained(tmp_path_factory):
     root = tmp_path_factory.mktemp("pipeline")
     run_dir, data_dir = root / "run", root / "data"
     cache.STAGE_LOG.clear()
-    objective = train(train_config(run_dir, data_dir))
+    objective = train_job(train_config(run_dir, data_dir))
     return run_dir, data_dir, objective
 
 
@@ -90,7 +90,7 @@ def test_train_writes_rewards_metrics_and_returns_the_objective(trained):
 
 def test_evaluate_writes_tables_figures_and_test_metrics(trained):
     run_dir, _, _ = trained
-    metrics = evaluate(eval_config(run_dir))
+    metrics = evaluate_job(eval_config(run_dir))
     assert "test/mee_w" in metrics and "train/mee_w" in metrics
     for split in ("train", "test"):
         table = (run_dir / "results" / f"table_{split}.md").read_text()
@@ -134,7 +134,7 @@ def test_evaluate_on_another_dataset_with_the_runs_rewards(trained):
         "zigzag.enabled=false",
         "figures.animate=false",
     ]
-    metrics = evaluate(eval_config(run_dir, *overrides))
+    metrics = evaluate_job(eval_config(run_dir, *overrides))
     actions = stage_actions()
     assert actions["irl/unpredictability"] == "reused"  # theta comes from the run, not refit
     (out,) = (run_dir / "transfer").glob("synthetic-*")
@@ -150,8 +150,8 @@ def test_well_specified_check_on_the_runs_own_predictor_z(trained):
     # The whole pipeline but the drivers: draws around the plans of a z-aware reward on the
     # predictor's z. On the tiny world only the mechanics are checked (both statistics, the
     # learned weights in theta*'s units); the README gives the full-size numbers.
-    from unpred.errors import DataError
-    from unpred.evaluation.well_specified import check
+    from unpred.experiments.well_specified import check
+    from unpred.utils.errors import DataError
 
     run_dir, _, _ = trained
     passed, text, numbers = check(run_dir, theta_pz=3.0, resamples=3, z="observed")
@@ -174,7 +174,7 @@ def test_well_specified_check_on_the_runs_own_predictor_z(trained):
 def test_rerun_reuses_every_stage(trained):
     run_dir, data_dir, objective = trained
     cache.STAGE_LOG.clear()
-    assert train(train_config(run_dir, data_dir)) == pytest.approx(objective)
+    assert train_job(train_config(run_dir, data_dir)) == pytest.approx(objective)
     actions = stage_actions()
     assert actions["data"] == "reused" and actions["z"] == "reused"
     assert actions["irl/baseline"] == actions["irl/unpredictability"] == "reused"
@@ -186,14 +186,14 @@ def test_rerun_reuses_every_stage(trained):
 def test_changed_feature_setting_recomputes_only_irl_and_plans(trained):
     run_dir, data_dir, _ = trained
     cache.STAGE_LOG.clear()
-    train(train_config(run_dir, data_dir, "features.t_p=1.5"))
+    train_job(train_config(run_dir, data_dir, "features.t_p=1.5"))
     actions = stage_actions()
     assert actions["data"] == "reused" and actions["z"] == "reused"
     assert actions["irl/baseline"] == "computed"
     assert actions["plans/baseline/train"] == "computed"
     # and back: the original setting is computed again, not confused with the new one
     cache.STAGE_LOG.clear()
-    train(train_config(run_dir, data_dir))
+    train_job(train_config(run_dir, data_dir))
     assert stage_actions()["irl/baseline"] == "computed"
 
 
@@ -283,7 +283,7 @@ def test_joblib_multirun_and_aggregation(trained, tmp_path):
     launcher = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
     run_two_job_sweep(trained, sweep_dir, launcher, "features.t_p=0.8,1.2")
     aggregated = subprocess.run(
-        [sys.executable, "-m", "unpred.evaluation.aggregate", str(sweep_dir)],
+        [sys.executable, "-m", "unpred.experiments.aggregate", str(sweep_dir)],
         cwd=REPO,
         capture_output=True,
         text=True,

@@ -6,12 +6,12 @@ import scipy.optimize
 import torch
 from scenario_factory import lane_change_batch
 
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError
-from unpred.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
-from unpred.optim import Status
-from unpred.planner import PlannerConfig, ScenarioObjective, plan, start_actions
-from unpred.reward import LinearReward
+from unpred.planning.optimisers import Status
+from unpred.planning.planner import PlannerConfig, ScenarioObjective, plan, start_actions
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.linear import LinearReward
+from unpred.utils.errors import ConfigError
 
 K = 30
 THETA = (1.0, 2.0, 5.0, 1.5, 1.0, 1.0, 0.5)

@@ -15,9 +15,9 @@ from PIL import Image
 from scenario_factory import LANE, M, lane_change_batch
 
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError, DataError
 from unpred.evaluation import plots
+from unpred.reward.dynamics import rollout
+from unpred.utils.errors import ConfigError, DataError
 
 K = 70
 ERRATIC = 2  # target_preceding carries the large z in scenario 0

@@ -6,9 +6,7 @@ import pytest
 import torch
 from torch.distributions import MultivariateNormal
 
-from unpred.errors import ConfigError
-from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
-from unpred.predictor.evaluate import (
+from unpred.predictor.accuracy import (
     HorizonMetrics,
     bivariate_nll,
     constant_velocity,
@@ -16,6 +14,8 @@ from unpred.predictor.evaluate import (
     masked_mse,
     mixture_nll,
 )
+from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
+from unpred.utils.errors import ConfigError
 
 TINY = CSLSTMConfig(
     input_embedding=8, encoder_size=16, dyn_embedding=8, soc_conv=8, conv_3x1=4, decoder_size=16

@@ -7,7 +7,6 @@ import torch
 from tiny_world import LANE_WIDTH, make_tiny_world
 
 from unpred.data.splits import vehicle_splits
-from unpred.errors import ConfigError, DataError
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule
 from unpred.predictor.samples import (
     LATERAL_KEEP,
@@ -15,6 +14,7 @@ from unpred.predictor.samples import (
     SamplingConfig,
     TrackIndex,
 )
+from unpred.utils.errors import ConfigError, DataError
 
 
 @pytest.fixture(scope="module")

@@ -10,12 +10,12 @@ import torch
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tiny_world import make_tiny_world, tiny_config
 
-from unpred.errors import ConfigError
 from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule
 from unpred.predictor.lit import LitPredictor
 from unpred.predictor.samples import SamplingConfig
-from unpred.predictor.train import MARKER, STAGE_DIR, train_or_load_predictor
+from unpred.predictor.training import MARKER, STAGE_DIR, train_or_load_predictor
+from unpred.utils.errors import ConfigError
 
 
 @pytest.fixture(scope="module")

@@ -8,10 +8,10 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from unpred.cli import CONF_DIR, to_plain
 from unpred.data.prepare import prepare
 from unpred.data.scenarios import ScenarioBatch
-from unpred.errors import DataError, StaleArtefactError
+from unpred.utils.cli import CONF_DIR, to_plain
+from unpred.utils.errors import DataError, StaleArtefactError
 
 REPO = Path(__file__).resolve().parent.parent
 

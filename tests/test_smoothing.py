@@ -14,7 +14,7 @@ from unpred.data.smoothing import (
     symmetric_ema_segments,
 )
 from unpred.data.tracks import DT
-from unpred.errors import ConfigError, DataError
+from unpred.utils.errors import ConfigError, DataError
 
 
 def ema_by_definition(values: np.ndarray, width: float) -> np.ndarray:

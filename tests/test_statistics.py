@@ -5,8 +5,8 @@ import pytest
 import scipy.stats
 import torch
 
-from unpred.errors import DataError
 from unpred.evaluation.statistics import paired_statistics
+from unpred.utils.errors import DataError
 
 
 def test_constant_improvement_is_certain():

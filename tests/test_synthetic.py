@@ -20,7 +20,7 @@ from unpred.data.synthetic import SyntheticConfig, generate_world, world_is_curr
 from unpred.data.synthetic.__main__ import main as cli_main
 from unpred.data.synthetic.ngsim_writer import NGSIM_COLUMNS, fixed_width_table
 from unpred.data.tracks import FEET
-from unpred.errors import ConfigError
+from unpred.utils.errors import ConfigError
 
 LANE_FT = 3.7 / FEET
 SHORT = {"duration_s": 40.0, "preroll_s": 30.0}
@@ -421,7 +421,7 @@ def test_cli_writes_a_world(tmp_path):
 
 
 def test_the_ngsim_reader_reads_the_world(clean_world, clean_tracks):
-    ngsim = pytest.importorskip("unpred.data.ngsim")
+    ngsim = pytest.importorskip("unpred.data.readers.ngsim")
     report = DataReport()
     tracks = ngsim.read_ngsim(
         clean_world["trajectories-t1"],

@@ -6,7 +6,6 @@ import pandas as pd
 import pytest
 import torch
 
-from unpred.errors import DataError
 from unpred.evaluation.tables import (
     COLUMNS,
     format_console,
@@ -14,6 +13,7 @@ from unpred.evaluation.tables import (
     results_table,
     write_table,
 )
+from unpred.utils.errors import DataError
 
 
 def t(values):

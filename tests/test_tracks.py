@@ -6,7 +6,7 @@ import pytest
 
 from unpred.data.report import DataReport
 from unpred.data.tracks import check_plausible_units, finalize_tracks
-from unpred.errors import DataError
+from unpred.utils.errors import DataError
 
 
 def table(frames, vehicle_ids=None, x=None):

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from unpred.errors import ConfigError
-from unpred.pipeline.transfer import transfer_data_config, transfer_dir
+from unpred.experiments.transfer import transfer_data_config, transfer_dir
+from unpred.utils.errors import ConfigError
 
 RUN = {"paths": {"data_dir": "/store"}, "seed": 3, "data": {"name": "ngsim_us101"}}
 

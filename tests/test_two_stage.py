@@ -1,18 +1,19 @@
-"""The two-stage bootstrap of the MEE improvement (unpred.evaluation.two_stage) and the pairing
-of two models' bootstrap resamples (unpred.pipeline.two_stage)."""
+"""The two-stage bootstrap of the MEE improvement
+(unpred.evaluation.two_stage_intervals) and the pairing
+of two models' bootstrap resamples (unpred.experiments.two_stage)."""
 
 import numpy as np
 import pytest
 import scipy.stats
 
-from unpred.errors import DataError
-from unpred.evaluation.two_stage import (
+from unpred.evaluation.two_stage_intervals import (
     two_stage_interval,
     two_stage_intervals,
     two_stage_verdict,
 )
+from unpred.experiments.two_stage import paired_resamples, resample_indices
 from unpred.pipeline.stages import FittedReward
-from unpred.pipeline.two_stage import paired_resamples, resample_indices
+from unpred.utils.errors import DataError
 
 
 def test_without_test_noise_the_interval_is_the_spread_over_training_resamples():

@@ -5,16 +5,16 @@ import pytest
 import torch
 from tiny_world import make_tiny_world, scenes_from_tracks, tiny_config
 
-from unpred.errors import ConfigError
 from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.lit import LitPredictor
-from unpred.predictor.train import train_or_load_predictor
-from unpred.unpredictability import (
+from unpred.predictor.training import train_or_load_predictor
+from unpred.unpredictability.measure import (
     ZConfig,
     _interpolation_weights,
     compute_z,
     compute_z_reference,
 )
+from unpred.utils.errors import ConfigError
 
 START = 150  # window start frame; every car of the scenes below is on the road 3 s before
 

@@ -1,14 +1,14 @@
-"""The well-specified known-answer check (unpred.evaluation.well_specified): its demonstrations
+"""The well-specified known-answer check (unpred.experiments.well_specified): its demonstrations
 are Laplace draws around the plans of a known reward, on the scenes' own neighbours."""
 
 import torch
 from scenario_factory import lane_change_batch
 
-from unpred.dynamics import rollout
-from unpred.evaluation.well_specified import laplace_demonstrations, main, with_ego_actions
-from unpred.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
-from unpred.planner import PlannerConfig, plan
-from unpred.reward import LinearReward
+from unpred.experiments.well_specified import laplace_demonstrations, main, with_ego_actions
+from unpred.planning.planner import PlannerConfig, plan
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.linear import LinearReward
 
 K = 12
 

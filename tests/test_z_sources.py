@@ -5,9 +5,9 @@ import pytest
 import torch
 from scenario_factory import lane_change_batch
 
-from unpred.errors import ConfigError
 from unpred.pipeline.models import ModelSpec, controls, model_specs
-from unpred.z_sources import noise_z, placebo_rng, placebo_z, shuffled_z
+from unpred.unpredictability.sources import noise_z, placebo_rng, placebo_z, shuffled_z
+from unpred.utils.errors import ConfigError
 
 N, K = 6, 10
 
@@ -110,7 +110,7 @@ def test_model_specs_read_both_forms_and_check_them():
 
 
 def test_labelled_z_marks_the_erratic_neighbours_of_each_period(tmp_path):
-    from unpred.z_sources import erratic_labels, labelled_z
+    from unpred.unpredictability.sources import erratic_labels, labelled_z
 
     scene = masked_scene()
     scene.neighbour_ids[:] = torch.arange(N * 4).reshape(N, 4)

@@ -14,9 +14,7 @@ from unpred.data.lane_changes import find_lane_changes
 from unpred.data.report import DataReport
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError, DataError
-from unpred.evaluation.zigzag import (
+from unpred.experiments.zigzag import (
     ZigzagConfig,
     min_distance,
     pick_scenario,
@@ -27,16 +25,18 @@ from unpred.evaluation.zigzag import (
     weave_tracks,
     write_zigzag,
 )
-from unpred.features import (
+from unpred.predictor.lit import LitPredictor
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import (
     BASELINE_FEATURES,
     FEATURE_NAMES,
     FeatureConfig,
     FeatureNormaliser,
     compute_features,
 )
-from unpred.predictor.lit import LitPredictor
-from unpred.reward import LinearReward
-from unpred.unpredictability import compute_z
+from unpred.reward.linear import LinearReward
+from unpred.unpredictability.measure import compute_z
+from unpred.utils.errors import ConfigError, DataError
 
 SLOT = NEIGHBOUR_SLOTS.index("target_preceding")
 LEAD = 2 + 30  # n + H: the first z step's history starts this many frames before x_0

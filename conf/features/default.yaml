@@ -1,6 +1,6 @@
 # Feature hyperparameters shared by every reward (SPEC 5, swept in SPEC 9); metres, seconds.
-# unpred.features.FeatureConfig explains each default.
-_target_: unpred.features.FeatureConfig
+# unpred.reward.features.FeatureConfig explains each default.
+_target_: unpred.reward.features.FeatureConfig
 t_p: 1.0            # s: a gap of t_p * v to a preceding car scores exp(-1)
 t_f: 1.0            # s: the same for the target-lane follower at its own speed
 c: 1.0              # 1/rad: decay of h1 with the angle off the heading

@@ -1,5 +1,5 @@
 # Planner (SPEC 7): maximise the learned reward over the actions of every scenario at once.
-_target_: unpred.planner.PlannerConfig
+_target_: unpred.planning.planner.PlannerConfig
 method: lbfgs              # lbfgs | newton (damped exact Newton, Hessian by autograd)
 max_iter: 500              # L-BFGS iterations per scenario
 polish_iter: 50            # Newton iterations for scenarios L-BFGS leaves short of grad_tol (0: off)

@@ -46,7 +46,7 @@ from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.data.smoothing import VehicleSegments, vehicle_segments
 from unpred.data.splits import SPLITS, split_of_ids
 from unpred.data.tracks import DT
-from unpred.errors import ConfigError, DataError
+from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ import pandas as pd
 from unpred.data.report import DataReport
 from unpred.data.smoothing import vehicle_segments
 from unpred.data.tracks import DT
-from unpred.errors import ConfigError
+from unpred.utils.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

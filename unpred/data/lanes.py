@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from unpred.errors import ConfigError
+from unpred.utils.errors import ConfigError
 
 OUTSIDE = 0
 """Lane label of a point left of the first edge or at/right of the last one."""

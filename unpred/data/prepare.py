@@ -22,12 +22,17 @@ from typing import Any
 import hydra
 from omegaconf import DictConfig
 
-from unpred.artefacts import fingerprint, stored_fingerprint
-from unpred.cli import CONF_DIR, exits_cleanly, to_plain
+from unpred.data.extract import build_scenarios
+from unpred.data.lane_changes import find_lane_changes
+from unpred.data.readers import check_inputs_exist, input_files, read_dataset
 from unpred.data.report import DataReport
 from unpred.data.scenarios import ScenarioBatch
+from unpred.data.smoothing import smooth_tracks
 from unpred.data.splits import SPLITS
+from unpred.data.synthetic import SyntheticConfig, generate_world, world_is_current
 from unpred.data.tracks import DT, load_tracks, save_tracks
+from unpred.utils.artefacts import fingerprint, stored_fingerprint
+from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +78,6 @@ class PreparedData:
 
 def ensure_synthetic_world(data_cfg: dict[str, Any]) -> None:
     """Generate the synthetic world into ``data.root`` unless an identical one is there."""
-    from unpred.data.synthetic import SyntheticConfig, generate_world, world_is_current
 
     root = Path(str(data_cfg["root"]))
     config = SyntheticConfig.from_dict(data_cfg.get("generator") or {})
@@ -86,7 +90,6 @@ def ensure_synthetic_world(data_cfg: dict[str, Any]) -> None:
 
 def preparation_fingerprint(data_cfg: dict[str, Any], preprocess_cfg: dict[str, Any]) -> str:
     """Fingerprint of what determines the prepared data: config (less paths) and input bytes."""
-    from unpred.data.readers import check_inputs_exist, input_files
 
     check_inputs_exist(data_cfg)
     config = {
@@ -120,10 +123,6 @@ def prepare(
 
 
 def _compute(data_cfg: dict[str, Any], pre: dict[str, Any], prepared: PreparedData) -> None:
-    from unpred.data.extract import build_scenarios
-    from unpred.data.lane_changes import find_lane_changes
-    from unpred.data.readers import read_dataset
-    from unpred.data.smoothing import smooth_tracks
 
     report = DataReport()
     log.info("reading %s", data_cfg["name"])

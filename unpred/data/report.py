@@ -7,7 +7,7 @@ import logging
 from collections import defaultdict
 from pathlib import Path
 
-from unpred.artefacts import atomic_write_text
+from unpred.utils.artefacts import atomic_write_text
 
 log = logging.getLogger(__name__)
 

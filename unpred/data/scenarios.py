@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from unpred.artefacts import load_tensors, save_tensors
+from unpred.utils.artefacts import load_tensors, save_tensors
 
 NEIGHBOUR_SLOTS = ("origin_preceding", "origin_following", "target_preceding", "target_following")
 PRECEDING_SLOTS = (0, 2)

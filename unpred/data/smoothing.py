@@ -35,7 +35,7 @@ import numpy as np
 import pandas as pd
 
 from unpred.data.tracks import DT, KEY_COLUMNS
-from unpred.errors import ConfigError, DataError
+from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 

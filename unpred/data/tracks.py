@@ -30,7 +30,8 @@ import numpy as np
 import pandas as pd
 
 from unpred.data.report import DataReport
-from unpred.errors import DataError
+from unpred.utils.artefacts import load_tensors, save_tensors
+from unpred.utils.errors import DataError
 
 DT = 0.1
 """Seconds between frames after reading."""
@@ -184,8 +185,6 @@ def save_tracks(path, tracks: pd.DataFrame, fingerprint: str) -> None:
     """Save a tracks table as tensors (strings as category codes), loadable without unpickling."""
     import torch
 
-    from unpred.artefacts import save_tensors
-
     tensors, categories = {}, {}
     for column in tracks.columns:
         values = tracks[column]
@@ -202,7 +201,6 @@ def save_tracks(path, tracks: pd.DataFrame, fingerprint: str) -> None:
 
 def load_tracks(path, expected_fingerprint: str | None = None) -> pd.DataFrame:
     """Load what :func:`save_tracks` wrote (raises StaleArtefactError on a fingerprint mismatch)."""
-    from unpred.artefacts import load_tensors
 
     tensors, meta, _ = load_tensors(path, expected_fingerprint)
     data = {}

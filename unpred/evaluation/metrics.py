@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from unpred.errors import DataError
+from unpred.utils.errors import DataError
 
 
 def mean_euclidean_error(

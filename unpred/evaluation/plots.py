@@ -41,10 +41,10 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Polygon
 from torch import Tensor
 
-from unpred.artefacts import atomic_write_bytes
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.errors import ConfigError, DataError
+from unpred.utils.artefacts import atomic_write_bytes
+from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 

@@ -19,7 +19,7 @@ import numpy as np
 import scipy.stats
 import torch
 
-from unpred.errors import DataError
+from unpred.utils.errors import DataError
 
 
 def paired_statistics(

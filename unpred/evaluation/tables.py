@@ -24,9 +24,9 @@ import pandas as pd
 import torch
 from torch import Tensor
 
-from unpred.artefacts import atomic_write_text
-from unpred.errors import DataError
 from unpred.evaluation.metrics import table_row, weighted_average_row
+from unpred.utils.artefacts import atomic_write_text
+from unpred.utils.errors import DataError
 
 log = logging.getLogger(__name__)
 

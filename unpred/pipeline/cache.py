@@ -1,7 +1,7 @@
 """A stage's cache: reuse a run-folder artefact whose fingerprint matches, else recompute.
 
 Every stage saves its outputs with the fingerprint of its config and of its parents'
-fingerprints (unpred.artefacts), so a rerun of the same run folder reuses what is still valid
+fingerprints (unpred.utils.artefacts), so a rerun of the same run folder reuses what is still valid
 and recomputes exactly the stages downstream of a change. Each decision is logged and
 collected in ``STAGE_LOG`` for the end-of-run summary.
 """
@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from unpred.artefacts import atomic_write_text
+from unpred.utils.artefacts import atomic_write_text
 
 log = logging.getLogger("unpred.pipeline")
 

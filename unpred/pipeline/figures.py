@@ -9,9 +9,10 @@ import torch
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.errors import ConfigError
+from unpred.evaluation.plots import animate_scenario, plot_snapshot, plot_state_bands, save_figure
 from unpred.pipeline.results import grouped
 from unpred.pipeline.stages import Plans
+from unpred.utils.errors import ConfigError
 
 
 def chosen_scenarios(scenes: ScenarioBatch, count: int, extra: list[int]) -> list[int]:
@@ -43,12 +44,6 @@ def write_figures(
     scenes: ScenarioBatch, plans: Plans, out_dir: Path, cfg: dict[str, Any], writer=None
 ) -> list[Path]:
     """Snapshots and the animation of ``cfg['models']``' plans; state bands of every model."""
-    from unpred.evaluation.plots import (
-        animate_scenario,
-        plot_snapshot,
-        plot_state_bands,
-        save_figure,
-    )
 
     written = []
     k = scenes.horizon

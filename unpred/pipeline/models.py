@@ -1,7 +1,7 @@
 """The reward models a run learns and compares (``reward.models`` of the config).
 
 Each model names its features and the source of the z its unpredictability features read
-(:mod:`unpred.z_sources`)::
+(:mod:`unpred.unpredictability.sources`)::
 
     models:
       baseline: {features: [phi_d, phi_v, phi_a, phi_p, phi_f]}
@@ -19,9 +19,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from unpred.errors import ConfigError
-from unpred.features import feature_indices
-from unpred.z_sources import OBSERVED, check_source
+from unpred.reward.features import feature_indices
+from unpred.unpredictability.sources import OBSERVED, check_source
+from unpred.utils.errors import ConfigError
 
 BASELINE, AWARE = "baseline", "unpredictability"
 """The two models of the paper's comparison: MEE_w and MEE_w+."""

@@ -1,15 +1,22 @@
-"""The reports of a run beyond Tables I/II: learned weights with their intervals, the paired
-comparisons of every reward, and the zig-zag experiment."""
+"""The reports of a run beyond Tables I/II: learned weights with their intervals and the paired
+comparisons of every reward."""
 
 from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import Any
 
-from unpred.artefacts import atomic_write_text
+from unpred.evaluation.statistics import comparison_table, format_comparisons_markdown, verdict
+from unpred.irl import IRLResult
+from unpred.irl.uncertainty import (
+    BootstrapResult,
+    format_weights_markdown,
+    weight_correlations,
+    weight_table,
+)
 from unpred.pipeline.models import AWARE, BASELINE
-from unpred.pipeline.stages import FittedReward, ScenarioSets
+from unpred.pipeline.stages import FittedReward
+from unpred.utils.artefacts import atomic_write_text
 
 log = logging.getLogger("unpred")
 
@@ -20,14 +27,6 @@ def write_weights(rewards: dict[str, FittedReward], results_dir: Path, cfg) -> d
     Returns the correlations of the (phi_p, phi_pz) and (phi_f, phi_fz) weights as metrics.
     """
     import pandas as pd
-
-    from unpred.irl import IRLResult
-    from unpred.irl_uncertainty import (
-        BootstrapResult,
-        format_weights_markdown,
-        weight_correlations,
-        weight_table,
-    )
 
     confidence = float((cfg.get("irl_bootstrap") or {}).get("confidence", 0.95))
     tables, frames, metrics = {}, [], {}
@@ -62,7 +61,6 @@ def write_paired(
     Returns the pooled rows as metrics (``{split}/diff_*`` for w vs w+,
     ``{split}/{a}_vs_{b}/*`` for the others) and the verdict text.
     """
-    from unpred.evaluation.statistics import comparison_table, format_comparisons_markdown, verdict
 
     stats = eval_cfg["statistics"]
     extra = models[2:]
@@ -95,46 +93,3 @@ def write_paired(
         metrics[key] = float(row.wilcoxon_p)
     summary = "\n".join([f"{split}: {v}" for v in verdicts])
     return metrics, summary + "\n"
-
-
-def zigzag_report(
-    zcfg: dict[str, Any],
-    cfg: dict[str, Any],
-    scenes: ScenarioSets,
-    tracks,
-    checkpoint: Path,
-    rewards: dict[str, FittedReward],
-    run_dir: Path,
-    writer=None,
-) -> dict[str, float]:
-    """The artificial zig-zag experiment (paper Fig. 1) on one scenario of ``zcfg['split']``:
-    results/zigzag.{json,md}, figures/zigzag.png; minimum distances and z as metrics."""
-    from unpred.evaluation.zigzag import run_zigzag, write_zigzag
-    from unpred.predictor.checkpoint import load_predictor
-
-    options = {k: v for k, v in zcfg.items() if k not in ("enabled", "split")}
-    drawn = {m: rewards[m].reward for m in (BASELINE, AWARE)}
-    result = run_zigzag(
-        scenes[zcfg["split"]],
-        tracks,
-        load_predictor(checkpoint),
-        cfg["predictor"]["z"],
-        drawn,
-        cfg["planner"],
-        options,
-    )
-    paths = write_zigzag(result, run_dir / "results", run_dir / "figures")
-    log.info("zig-zag experiment: %s", ", ".join(str(p) for p in paths))
-    numbers = result.to_dict()
-    metrics = {}
-    for model, distance in numbers["min_distance"].items():
-        for side in ("original", "woven"):
-            metrics[f"zigzag/min_distance/{model}/{side}"] = distance[side]
-    metrics["zigzag/z_mean/original"] = numbers["z_mean"]["original"]
-    metrics["zigzag/z_mean/woven"] = numbers["z_mean"]["woven"]
-    if writer is not None:
-        from matplotlib.image import imread
-
-        # write_zigzag returns [json, markdown, png]: the figure goes to TensorBoard as well.
-        writer.add_image("zigzag", imread(paths[-1])[..., :3], 0, dataformats="HWC")
-    return {k: float(v) for k, v in metrics.items() if v is not None}

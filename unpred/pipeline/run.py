@@ -1,15 +1,16 @@
-"""The two jobs users run: training (train.py) and evaluation (evaluate.py).
+"""The public entry of the pipeline: the stages of a run composed, its folder and its tables.
 
-Both are thin compositions of :mod:`unpred.pipeline.stages`; every stage reuses what the run
-folder already holds when its inputs and config are unchanged, so a killed run is finished by
-running the same command again.
+:func:`run_stages` runs (or reuses) data, predictor, z and IRL for a resolved run config;
+:func:`tabulate` plans one split under every reward and writes Tables I/II and the paired
+comparisons. The jobs (:mod:`unpred.jobs`) and the experiments (:mod:`unpred.experiments`)
+are built on these. Every stage reuses what the run folder already holds when its inputs and
+config are unchanged, so a killed run is finished by running the same command again.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,15 +19,15 @@ import torch
 import yaml
 from torch.utils.tensorboard import SummaryWriter
 
-from unpred.artefacts import atomic_write_text
 from unpred.data.prepare import PreparedData
-from unpred.errors import ConfigError
+from unpred.evaluation.tables import format_console, results_table, write_table
 from unpred.pipeline import cache
 from unpred.pipeline.models import AWARE, BASELINE, controls, model_specs, scenes_sources
-from unpred.pipeline.reports import write_paired, write_weights, zigzag_report
+from unpred.pipeline.reports import write_paired
 from unpred.pipeline.results import headline, mee_per_model, per_dataset_mee
 from unpred.pipeline.stages import (
     FittedReward,
+    Plans,
     ScenarioSets,
     data_stage,
     irl_stage,
@@ -34,8 +35,9 @@ from unpred.pipeline.stages import (
     predictor_stage,
     scenario_sources,
 )
-from unpred.pipeline.two_stage import two_stage_report
-from unpred.z_sources import OBSERVED
+from unpred.unpredictability.sources import OBSERVED
+from unpred.utils.artefacts import atomic_write_text
+from unpred.utils.errors import ConfigError
 
 log = logging.getLogger("unpred")
 
@@ -55,7 +57,7 @@ HPARAM_KEYS = (
 )
 
 
-def _lookup(cfg: dict[str, Any], dotted: str) -> Any:
+def lookup(cfg: dict[str, Any], dotted: str) -> Any:
     node: Any = cfg
     for part in dotted.split("."):
         node = node.get(part) if isinstance(node, dict) else None
@@ -72,8 +74,8 @@ class RunStages:
     rewards: dict[str, FittedReward]
 
 
-def _stages(cfg: dict[str, Any], run_dir: Path, writer: SummaryWriter) -> RunStages:
-    """Data, predictor, z of every source the models read, IRL."""
+def run_stages(cfg: dict[str, Any], run_dir: Path, writer: SummaryWriter | None) -> RunStages:
+    """Data, predictor, z of every source the models read, IRL (each reused when unchanged)."""
     torch.manual_seed(int(cfg["seed"]))
     torch.set_num_threads(int(cfg.get("num_threads", 1)))
     specs = model_specs(cfg)
@@ -84,7 +86,7 @@ def _stages(cfg: dict[str, Any], run_dir: Path, writer: SummaryWriter) -> RunSta
     return RunStages(prepared, checkpoint, sources, rewards)
 
 
-def _irl_metrics(rewards) -> dict[str, float]:
+def irl_metrics(rewards) -> dict[str, float]:
     metrics = {}
     for name, fitted in rewards.items():
         result = fitted.result
@@ -94,35 +96,17 @@ def _irl_metrics(rewards) -> dict[str, float]:
     return metrics
 
 
-def _split_metrics(cfg, sources: dict[str, ScenarioSets], rewards, split: str, run_dir: Path):
+def split_metrics(cfg, sources: dict[str, ScenarioSets], rewards, split: str, run_dir: Path):
     plans = plan_stage(cfg, sources, rewards, split, run_dir)
     scenes = sources[OBSERVED][split]
     mee = mee_per_model(scenes, plans)
     return plans, mee, headline(split, scenes, mee)
 
 
-def train(cfg: dict[str, Any]) -> float:
-    """Run the training job on a resolved config; returns ``cfg['objective']``."""
-    start = time.perf_counter()
-    cache.start_clock()
-    run_dir = Path(cfg["run_dir"])
+def save_run_config(cfg: dict[str, Any], run_dir: Path) -> None:
+    """Write the resolved config into the run folder, where evaluate.py and the checks read it."""
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / RUN_CONFIG, yaml.safe_dump(cfg, sort_keys=False))
-    with SummaryWriter(str(run_dir / "tensorboard")) as writer:
-        stages = _stages(cfg, run_dir, writer)
-        sources, rewards = stages.sources, stages.rewards
-        _, _, metrics = _split_metrics(cfg, sources, rewards, "train", run_dir)
-        metrics.update(_irl_metrics(rewards))
-        metrics.update(write_weights(rewards, run_dir / "results", cfg))
-        for key, value in metrics.items():
-            if value is not None:
-                writer.add_scalar(key, value, 0)
-    all_metrics = cache.update_metrics(run_dir, metrics)
-    _summary("train", run_dir, all_metrics, time.perf_counter() - start)
-    objective = all_metrics.get(cfg["objective"])
-    if objective is None:
-        raise ConfigError(f"objective={cfg['objective']!r} is not among {sorted(all_metrics)}")
-    return float(objective)
 
 
 def load_run_config(run_dir: Path) -> dict[str, Any]:
@@ -136,81 +120,17 @@ def load_run_config(run_dir: Path) -> dict[str, Any]:
     return cfg
 
 
-def evaluate(eval_cfg: dict[str, Any]) -> dict[str, float]:
-    """Plan every requested split of a training run under every reward; tables and figures."""
-    from unpred.pipeline.figures import write_figures
+@dataclass
+class Tabulated:
+    """One split of a run tabulated: its plans, MEE per model, metrics and console text."""
 
-    start = time.perf_counter()
-    cache.start_clock()
-    run_dir = Path(eval_cfg["run_dir"])
-    cfg = load_run_config(run_dir)
-    transfer = eval_cfg.get("transfer") or {}
-    target_data = None
-    if transfer.get("data"):
-        from unpred.pipeline.transfer import transfer_data_config
-
-        # Resolved first, so a bad transfer config fails before any work.
-        target_data = transfer_data_config(transfer["data"], transfer.get("overrides"), cfg)
-    metrics: dict[str, float] = {}
-    texts: list[str] = []
-    with SummaryWriter(str(run_dir / "tensorboard")) as writer:
-        stages = _stages(cfg, run_dir, writer)
-        scenes = stages.sources[OBSERVED]
-        plans_by_split = {}
-        for split in eval_cfg["splits"]:
-            plans, numbers, text = _tabulate(
-                cfg, eval_cfg, stages.sources, stages.rewards, split, run_dir, "", writer
-            )
-            plans_by_split[split] = plans
-            metrics.update(numbers)
-            texts.append(text)
-        figure_split = eval_cfg["figures"]["split"]
-        if figure_split in plans_by_split and len(scenes[figure_split]):
-            figures = write_figures(
-                scenes[figure_split],
-                plans_by_split[figure_split],
-                run_dir / "figures",
-                eval_cfg["figures"],
-                writer,
-            )
-            log.info("figures: %s", ", ".join(str(p) for p in figures))
-        if (eval_cfg.get("zigzag") or {}).get("enabled"):
-            tracks = stages.prepared.load_tracks()
-            metrics.update(
-                zigzag_report(
-                    eval_cfg["zigzag"],
-                    cfg,
-                    scenes,
-                    tracks,
-                    stages.checkpoint,
-                    stages.rewards,
-                    run_dir,
-                    writer,
-                )  # fmt: skip
-            )
-        if target_data is not None:
-            numbers, text = _transfer(target_data, eval_cfg, cfg, stages, run_dir, writer)
-            metrics.update(numbers)
-            texts.append(text)
-        for key, value in metrics.items():
-            writer.add_scalar(key, value, 0)
-        all_metrics = cache.update_metrics(run_dir, metrics)
-        hparams = {k: _lookup(cfg, k) for k in HPARAM_KEYS}
-        writer.add_hparams(
-            {k: v for k, v in hparams.items() if v is not None},
-            {
-                k: v
-                for k, v in all_metrics.items()
-                if "/" in k and k.split("/")[0] in ("train", "test")
-            },
-            run_name=".",
-        )
-    print("\n".join(texts))
-    _summary("evaluate", run_dir, all_metrics, time.perf_counter() - start)
-    return all_metrics
+    plans: Plans
+    mee: dict[str, torch.Tensor]
+    metrics: dict[str, float]
+    text: str
 
 
-def _tabulate(
+def tabulate(
     cfg: dict[str, Any],
     eval_cfg: dict[str, Any],
     sources: dict[str, ScenarioSets],
@@ -218,22 +138,18 @@ def _tabulate(
     split: str,
     out_dir: Path,
     where: str,
-    writer=None,
-):
+) -> Tabulated:
     """Plans, Table I/II and paired statistics of one split, in ``out_dir/results``.
 
     ``where`` qualifies the titles (e.g. " of ngsim_i80, rewards learned on synthetic").
-    Returns (plans, metrics keyed ``{split}/...``, the console text).
     """
-    from unpred.evaluation.tables import format_console, results_table, write_table
-
     scenes = sources[OBSERVED]
     if split not in scenes.splits:
         raise ConfigError(f"splits: unknown split {split!r}; expected train, val or test")
-    plans, mee, metrics = _split_metrics(cfg, sources, rewards, split, out_dir)
+    plans, mee, metrics = split_metrics(cfg, sources, rewards, split, out_dir)
     if len(scenes[split]) == 0:
         log.warning("no %s lane changes%s: no table", split, where)
-        return plans, metrics, ""
+        return Tabulated(plans, mee, metrics, "")
     models = [BASELINE, AWARE, *controls(model_specs(cfg))]
     per_dataset = per_dataset_mee(scenes[split], mee)
     table = results_table(per_dataset, models)
@@ -244,36 +160,10 @@ def _tabulate(
     stem = out_dir / "results" / f"paired_{split}"
     paired_metrics, paired_text = write_paired(per_dataset, models, stem, split, eval_cfg, cfg)
     metrics.update(paired_metrics)
-    two_metrics, two_text = two_stage_report(eval_cfg, cfg, sources, rewards, split, mee, out_dir)
-    metrics.update(two_metrics)
-    return plans, metrics, format_console(table, title) + "\n" + paired_text + two_text
+    return Tabulated(plans, mee, metrics, format_console(table, title) + "\n" + paired_text)
 
 
-def _transfer(target_data, eval_cfg, cfg, stages: RunStages, run_dir: Path, writer):
-    """The run's rewards on the dataset ``target_data`` (:mod:`unpred.pipeline.transfer`)."""
-    from unpred.pipeline.transfer import transfer_dir
-
-    transfer = eval_cfg["transfer"]
-    target = dict(cfg)
-    target["data"] = target_data
-    prepared = data_stage(target)
-    out_dir = transfer_dir(run_dir, target["data"], prepared.fingerprint)
-    needed = scenes_sources(model_specs(cfg))
-    sources = scenario_sources(target, prepared, stages.checkpoint, out_dir, needed)
-    where = f" of {target['data']['name']}, rewards learned on {cfg['data']['name']}"
-    metrics, texts = {}, []
-    for split in transfer.get("splits") or ["test"]:
-        _, numbers, text = _tabulate(
-            target, eval_cfg, sources, stages.rewards, split, out_dir, where, writer
-        )
-        label = out_dir.name
-        metrics.update({f"transfer/{label}/{k}": v for k, v in numbers.items()})
-        texts.append(text)
-    log.info("transfer results in %s", out_dir / "results")
-    return metrics, "\n".join(texts)
-
-
-def _summary(job: str, run_dir: Path, metrics: dict[str, float], seconds: float) -> None:
+def summary(job: str, run_dir: Path, metrics: dict[str, float], seconds: float) -> None:
     lines = [f"== unpred {job}: done in {seconds:.0f} s; run folder {run_dir}"]
     for stage, action, where, seconds in cache.STAGE_LOG:
         lines.append(f"   {stage:<22} {action:<10} {seconds:6.1f} s  {where}")

@@ -14,8 +14,8 @@ needs together with its fingerprint. Run-folder layout::
                           {model}-{split}-resampled.pt: MEE under its bootstrap weights
       tensorboard/        IRL and evaluation scalars, figures, hparams
       results/            tables, paired comparisons, weights, zig-zag (unpred.pipeline.reports),
-                          two-stage intervals (unpred.pipeline.two_stage)
-      transfer/           another dataset's z, plans and tables (unpred.pipeline.transfer)
+                          two-stage intervals (unpred.experiments.two_stage)
+      transfer/           another dataset's z, plans and tables (unpred.experiments.transfer)
       metrics.json        headline numbers (what sweeps aggregate)
 """
 
@@ -29,24 +29,28 @@ from typing import Any
 import torch
 from tqdm.auto import tqdm
 
-from unpred.artefacts import (
-    file_digest,
-    fingerprint,
-    load_tensors,
-    save_tensors,
-    stored_fingerprint,
-)
-from unpred.config import resolve_device
 from unpred.data.prepare import PreparedData, prepare
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.splits import SPLITS
-from unpred.dynamics import rollout
-from unpred.errors import ConfigError
-from unpred.features import FeatureConfig, FeatureNormaliser, compute_features
+from unpred.irl import IRLConfig, IRLResult, fit_irl
+from unpred.irl.uncertainty import (
+    ACCEPTED_STATUSES,
+    bootstrap_theta,
+    linearised_bootstrap,
+    used_demonstrations,
+)
 from unpred.pipeline.cache import read_json_artefact, record, write_json_artefact
 from unpred.pipeline.models import model_specs
-from unpred.reward import LinearReward
-from unpred.z_sources import (
+from unpred.planning.planner import PlannerConfig, plan
+from unpred.predictor.checkpoint import load_predictor
+from unpred.predictor.samples import TrackIndex
+from unpred.predictor.training import train_or_load_predictor
+from unpred.reward.derivatives import feature_derivatives
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.linear import LinearReward
+from unpred.unpredictability.measure import ZConfig, compute_z
+from unpred.unpredictability.sources import (
     LABELS,
     OBSERVED,
     SIGMA,
@@ -55,6 +59,15 @@ from unpred.z_sources import (
     placebo_rng,
     placebo_z,
 )
+from unpred.utils.artefacts import (
+    file_digest,
+    fingerprint,
+    load_tensors,
+    save_tensors,
+    stored_fingerprint,
+)
+from unpred.utils.devices import resolve_device
+from unpred.utils.errors import ConfigError
 
 log = logging.getLogger("unpred.pipeline")
 
@@ -78,7 +91,6 @@ def data_stage(cfg: dict[str, Any]) -> PreparedData:
 
 
 def predictor_stage(cfg: dict[str, Any], prepared: PreparedData, run_dir: Path) -> Path:
-    from unpred.predictor.train import train_or_load_predictor
 
     checkpoint = train_or_load_predictor(cfg, prepared.load_tracks(), run_dir)
     record("predictor", "checkpoint", checkpoint)
@@ -128,10 +140,6 @@ def z_stage(
         record(_z_label(zcfg), "reused", out_dir)
         return ScenarioSets({s: ScenarioBatch.load(p, fp)[0] for s, p in paths.items()}, fp)
 
-    from unpred.predictor.checkpoint import load_predictor
-    from unpred.predictor.samples import TrackIndex
-    from unpred.unpredictability import ZConfig, compute_z
-
     config = ZConfig.from_dict(zcfg)
     model = load_predictor(checkpoint, map_location=config.torch_device())
     index = TrackIndex(prepared.load_tracks())
@@ -161,7 +169,8 @@ def scenario_sources(
     run_dir: Path,
     sources: list[str] | tuple[str, ...],
 ) -> dict[str, ScenarioSets]:
-    """The scenarios of every split for each z source in ``sources`` (unpred.z_sources).
+    """The scenarios of every split for each z source in ``sources``
+    (unpred.unpredictability.sources).
 
     ``observed`` and ``sigma`` come from the predictor (stored in the run folder); ``labels``
     from the synthetic world's erratic labels (``reward.label_z_m``); the placebos are seeded
@@ -232,8 +241,6 @@ def irl_stage(
     ``sources``: the scenarios of each z source the models read (:func:`scenario_sources`).
     Each source gets its own feature normaliser (phi_pz / phi_fz depend on z).
     """
-    from unpred.derivatives import feature_derivatives
-    from unpred.irl import IRLConfig, fit_irl
 
     device = torch_device(cfg)
     config = feature_config(cfg)
@@ -297,13 +304,6 @@ def _bootstrap(
     Its settings do not enter the IRL fingerprint, so changing them reruns the bootstrap only
     (recomputing the derivatives when the IRL itself was reused).
     """
-    from unpred.irl import IRLConfig, IRLResult
-    from unpred.irl_uncertainty import (
-        ACCEPTED_STATUSES,
-        bootstrap_theta,
-        linearised_bootstrap,
-        used_demonstrations,
-    )
 
     options = dict(cfg.get("irl_bootstrap") or {})
     method, resamples = options.get("method", "linearised"), int(options.get("resamples", 0))
@@ -318,8 +318,6 @@ def _bootstrap(
         record(f"irl/{fitted.name}/bootstrap", "reused", path)
         return cached["bootstrap"]
     if derivatives is None:
-        from unpred.derivatives import feature_derivatives
-
         demos = train.to(torch_device(cfg))
         reward = fitted.reward
         derivatives = feature_derivatives(
@@ -383,7 +381,6 @@ def _model_plans(
     cfg: dict[str, Any], scenes: ScenarioSets, fitted: FittedReward, split: str, run_dir: Path
 ) -> dict[str, torch.Tensor]:
     """states (N, K+1, 3), actions (N, K, 2), converged (N,) of one model on one split."""
-    from unpred.planner import PlannerConfig, plan
 
     planner_cfg = {k: v for k, v in cfg["planner"].items() if k != "_target_"}
     fp = fingerprint(

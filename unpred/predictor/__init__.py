@@ -4,7 +4,7 @@
 - :mod:`unpred.predictor.samples`: samples, grids and batches from the canonical tracks table
 - :mod:`unpred.predictor.datamodule`: the LightningDataModule (CS-LSTM split)
 - :mod:`unpred.predictor.lit`: the LightningModule (MSE pretraining, then NLL + cross-entropy)
-- :mod:`unpred.predictor.evaluate`: NLL, RMSE per horizon, constant-velocity baseline
+- :mod:`unpred.predictor.accuracy`: NLL, RMSE per horizon, constant-velocity baseline
 - :mod:`unpred.predictor.checkpoint`: safe loading and config checks
-- :mod:`unpred.predictor.train`: the pipeline stage ``train_or_load_predictor``
+- :mod:`unpred.predictor.training`: the pipeline stage ``train_or_load_predictor``
 """

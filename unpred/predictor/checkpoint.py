@@ -16,9 +16,9 @@ from typing import Any
 
 import torch
 
-from unpred.errors import ConfigError
 from unpred.predictor.lit import LitPredictor
 from unpred.predictor.samples import SamplingConfig
+from unpred.utils.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

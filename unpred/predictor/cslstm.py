@@ -33,8 +33,8 @@ from typing import Any
 import torch
 from torch import nn
 
-from unpred.config import known_keys
-from unpred.errors import ConfigError
+from unpred.utils.devices import known_keys
+from unpred.utils.errors import ConfigError
 
 
 @dataclass(frozen=True)

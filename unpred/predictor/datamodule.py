@@ -19,9 +19,7 @@ import lightning.pytorch as pl
 import pandas as pd
 from torch.utils.data import DataLoader
 
-from unpred.config import known_keys
 from unpred.data.splits import SPLITS
-from unpred.errors import ConfigError
 from unpred.predictor.samples import (
     SampleSet,
     SamplingConfig,
@@ -30,6 +28,8 @@ from unpred.predictor.samples import (
     sample_rows,
     vehicle_split_array,
 )
+from unpred.utils.devices import known_keys
+from unpred.utils.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,7 @@ Phase 1 (``pretrain_epochs``): mean squared distance of the means of the true ma
 prediction. Phase 2 (``train_epochs``): its bivariate-normal NLL plus the cross-entropy of the
 two manoeuvre heads (NLL alone for the manoeuvre-free variant). Validation and test score the
 full mixture: RMSE of the most probable class's mean and the mixture NLL, beside constant
-velocity on the same samples (``unpred.predictor.evaluate``).
+velocity on the same samples (``unpred.predictor.accuracy``).
 
 The hyperparameters are plain dicts (``model``, ``sampling``, ``training``) and a fingerprint
 string, so a checkpoint loads with ``weights_only=True`` and needs no other argument.
@@ -20,8 +20,7 @@ import matplotlib
 import torch
 from torch.nn import functional as nnf
 
-from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
-from unpred.predictor.evaluate import (
+from unpred.predictor.accuracy import (
     HorizonMetrics,
     bivariate_nll,
     constant_velocity,
@@ -30,6 +29,7 @@ from unpred.predictor.evaluate import (
     mixture_nll,
     most_probable,
 )
+from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
 from unpred.predictor.samples import PredictorBatch, SamplingConfig
 
 matplotlib.use("Agg")

@@ -37,10 +37,10 @@ import numpy as np
 import pandas as pd
 import torch
 
-from unpred.config import known_keys
 from unpred.data.splits import vehicle_splits
 from unpred.data.tracks import DT
-from unpred.errors import ConfigError, DataError
+from unpred.utils.devices import known_keys
+from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 

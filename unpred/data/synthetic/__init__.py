@@ -7,7 +7,7 @@ changes), then ``manifest.json``. The traffic model is described in
 :mod:`unpred.data.synthetic.traffic`, the file layout in :mod:`unpred.data.synthetic.ngsim_writer`.
 """
 
-from unpred.data.synthetic.config import PeriodConfig, SyntheticConfig
+from unpred.data.synthetic.parameters import PeriodConfig, SyntheticConfig
 from unpred.data.synthetic.world import MANIFEST, generate_world, read_manifest, world_is_current
 
 __all__ = [

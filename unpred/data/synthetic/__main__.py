@@ -9,9 +9,9 @@ import logging
 import sys
 import time
 
-from unpred.data.synthetic.config import SyntheticConfig
+from unpred.data.synthetic.parameters import SyntheticConfig
 from unpred.data.synthetic.world import generate_world
-from unpred.errors import UnpredError
+from unpred.utils.errors import UnpredError
 
 log = logging.getLogger("unpred.data.synthetic")
 

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from unpred.data.synthetic.config import SyntheticConfig
+from unpred.data.synthetic.parameters import SyntheticConfig
 
 CAR, TRUCK = 2, 3
 """NGSIM v_Class codes."""

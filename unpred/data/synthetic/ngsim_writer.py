@@ -28,11 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from unpred.artefacts import atomic_write_bytes
-from unpred.data.synthetic.config import SyntheticConfig
 from unpred.data.synthetic.drivers import KIND_NAMES
+from unpred.data.synthetic.parameters import SyntheticConfig
 from unpred.data.synthetic.traffic import PeriodResult
 from unpred.data.tracks import DT, FEET
+from unpred.utils.artefacts import atomic_write_bytes
 
 NGSIM_COLUMNS = (
     "Vehicle_ID", "Frame_ID", "Total_Frames", "Global_Time", "Local_X", "Local_Y", "Global_X",

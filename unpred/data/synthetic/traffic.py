@@ -58,8 +58,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from unpred.data.synthetic.config import PeriodConfig, SyntheticConfig
 from unpred.data.synthetic.drivers import TRUCK, DriverPool, draw_pool
+from unpred.data.synthetic.parameters import PeriodConfig, SyntheticConfig
 from unpred.data.tracks import DT
 
 log = logging.getLogger(__name__)

@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 from unpred import __version__
-from unpred.artefacts import atomic_write_text, file_digest
-from unpred.data.synthetic.config import SyntheticConfig
 from unpred.data.synthetic.ngsim_writer import period_files, write_period_files
+from unpred.data.synthetic.parameters import SyntheticConfig
 from unpred.data.synthetic.traffic import simulate_period
-from unpred.errors import ConfigError
+from unpred.utils.artefacts import atomic_write_text, file_digest
+from unpred.utils.errors import ConfigError
 
 log = logging.getLogger(__name__)
 

@@ -1,0 +1,336 @@
+"""The well-specified known-answer check: drivers who optimise a known z-aware reward.
+
+The synthetic world's drivers follow IDM, which the reward family describes only loosely, so
+a failure of :mod:`unpred.experiments.known_answer` cannot tell a pipeline that misses a
+planted effect from an effect the model cannot express. Here the truth is in the model class.
+On a training run's own scenes, with z from one of the run's z sources (``--z``: the
+generator's erratic labels, ``labels`` of ``experiment=known_answer``, by default; ``observed``
+for the predictor's own z, the whole pipeline but the drivers), every ego's actions are
+replaced by one draw from the Laplace model N(u*, (-H(theta*; u*))^-1) of a known reward
+theta* (:mod:`unpred.irl.sampling`). theta*'s phi_d..phi_f weights are the run's baseline
+weights; its phi_pz and phi_fz weights are planted. The neighbours are left as recorded, so
+their z stays valid. Then, as the pipeline does:
+
+1. fit theta_w (5 features), theta_z (7, that z) and theta_placebo (7, that z shuffled across
+   neighbours and scenarios,
+   :func:`unpred.unpredictability.sources.shuffled_z`) on the drawn training lane
+   changes, with theta*'s feature normaliser (so that the learned weights are in theta*'s
+   units);
+2. plan the drawn test lane changes under each and compare the z reward with the other two
+   by MEE, with the paired interval (weights fixed) and the two-stage intervals of the mean
+   and the median difference (:mod:`unpred.evaluation.two_stage_intervals`, from the linearised
+   bootstrap of every fit over the same resamples); the check decides on the median's
+   (``--statistic``).
+
+With planted weights the z reward should beat both; with both at 0 it should not beat the
+placebo. It may still beat the baseline then: two extra features can absorb the baseline's
+misfit, whatever z they read (the paper's own caveat), and only the placebo tells that
+flexibility from z's information.
+Scenarios whose plan under theta* is not a strict maximum (H not negative definite) have no
+Laplace model and are left out (counted in the report).
+
+    python -m unpred.experiments.well_specified RUN_DIR [--z labels] [--theta-pz 3.0] \\
+        [--theta-fz 0.0] [--c-p C] [--c-f C] [--resamples 100] [--statistic median] \\
+        [--seed 0] [--out report.md]
+
+Exit status 0 when the check passes, 1 when it fails, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from unpred.data.scenarios import ScenarioBatch
+from unpred.evaluation.metrics import mean_euclidean_error
+from unpred.evaluation.statistics import paired_statistics
+from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals
+from unpred.experiments.known_answer import effect_of_z, position, run_check
+from unpred.experiments.two_stage import mee_under_weights
+from unpred.irl import IRLConfig, combine, fit_irl
+from unpred.irl.sampling import sample_laplace_demonstrations
+from unpred.irl.uncertainty import linearised_bootstrap
+from unpred.pipeline.run import load_run_config, run_stages
+from unpred.pipeline.stages import feature_config, fit_normaliser
+from unpred.planning.planner import PlannerConfig, plan
+from unpred.reward.derivatives import feature_derivatives
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES
+from unpred.reward.linear import LinearReward
+from unpred.unpredictability.sources import placebo_rng, shuffled_z
+from unpred.utils.errors import DataError
+
+log = logging.getLogger(__name__)
+
+Z_ONLY_FEATURE_KEYS = ("c_p", "c_f", "eps_gap2")
+"""Feature hyperparameters that only phi_pz and phi_fz read."""
+
+
+def with_ego_actions(scenes: ScenarioBatch, actions: torch.Tensor) -> ScenarioBatch:
+    """``scenes`` whose ego drives ``actions`` (N, K, 2) from its x_0 (states rolled out)."""
+    x0 = scenes.ego_states[:, 0]
+    states = torch.cat([x0[:, None], rollout(x0, actions.to(x0))], dim=1)
+    return replace(scenes, ego_actions=actions.to(x0), ego_states=states)
+
+
+def laplace_demonstrations(
+    scenes: ScenarioBatch,
+    reward: LinearReward,
+    planner: PlannerConfig,
+    generator: torch.Generator,
+) -> tuple[ScenarioBatch, dict[str, int]]:
+    """The scenes with each ego's actions drawn from the Laplace model of ``reward``.
+
+    Returns (the kept scenes, counts): a scenario is kept when its plan converged and
+    H(theta*) there is negative definite.
+    """
+
+    n, k = len(scenes), scenes.horizon
+    optimum = plan(scenes, reward, planner)
+
+    def derivatives(index: torch.Tensor, actions: torch.Tensor):
+        sub = scenes.select(index)
+        return feature_derivatives(
+            sub, actions.view(-1, k, 2), reward.config, reward.normaliser, reward.features
+        )
+
+    u_star = optimum.actions.reshape(n, 2 * k)
+    G, Hs = derivatives(torch.arange(n), u_star)
+    _, A = combine(reward.theta.to(G), G, Hs)
+    strict = torch.linalg.cholesky_ex(A)[1] == 0
+    del A
+    keep = torch.nonzero(strict & optimum.converged).flatten()
+    kept = scenes.select(keep)
+    if len(kept) == 0:
+        raise DataError("no scenario's plan under theta* is a strict maximum")
+    at_optimum = (G[keep], Hs[keep])
+    del G, Hs
+
+    def kept_derivatives(index: torch.Tensor, actions: torch.Tensor):
+        return derivatives(keep[index], actions)
+
+    sample = sample_laplace_demonstrations(
+        u_star[keep], reward.theta, kept_derivatives, generator, at_optimum=at_optimum
+    )
+    drawn = sample.negative_definite
+    out = with_ego_actions(kept, sample.actions.view(-1, k, 2)).select(drawn)
+    counts = {
+        "scenarios": n,
+        "not_strict_maxima": int((~strict).sum()),
+        "not_converged": int((~optimum.converged).sum()),
+        "redrawn": int(sample.redrawn),
+        "kept": len(out),
+    }
+    return out, counts
+
+
+def _fit(train: ScenarioBatch, features, config, normaliser, irl_config):
+
+    G, Hs = feature_derivatives(train, train.ego_actions, config, normaliser, features)
+    result = fit_irl(G, Hs, irl_config, features)
+    return result, G, Hs
+
+
+def check(
+    run_dir: Path,
+    theta_pz: float = 3.0,
+    theta_fz: float = 0.0,
+    resamples: int = 100,
+    seed: int = 0,
+    z: str = "labels",
+    statistic: str = "median",
+    feature_overrides: dict[str, float] | None = None,
+) -> tuple[bool, str, dict[str, Any]]:
+    """(passed, Markdown report, numbers) of the well-specified check on one training run,
+    with z from the run's source ``z``, decided on the two-stage interval of ``statistic``.
+
+    ``feature_overrides`` replaces feature hyperparameters of the run (e.g. ``c_p``): theta*'s
+    phi_d..phi_f weights stay the run's baseline weights, so only keys that leave those five
+    features unchanged (``c_p``, ``c_f``, ``eps_gap2``) keep theta* meaningful.
+    """
+
+    if statistic not in STATISTICS:
+        raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    stages = run_stages(cfg, run_dir, None)
+    if z not in stages.sources or "baseline" not in stages.rewards:
+        raise DataError(
+            f"the run has no {z!r} z source or no baseline reward (its sources: "
+            f"{sorted(stages.sources)}); for 'labels' train it with experiment=known_answer",
+            file=run_dir / "run_config.yaml",
+        )
+    config = feature_config(cfg)
+    if feature_overrides:
+        unknown = set(feature_overrides) - set(Z_ONLY_FEATURE_KEYS)
+        if unknown:
+            raise DataError(
+                f"feature overrides {sorted(unknown)} change the baseline features; only "
+                f"{Z_ONLY_FEATURE_KEYS} can be overridden"
+            )
+        config = replace(config, **feature_overrides)
+    scenes = stages.sources[z]
+    planted = torch.tensor([theta_pz, theta_fz], dtype=torch.float64)
+    theta_star = torch.cat([stages.rewards["baseline"].reward.theta, planted])
+    star = LinearReward(theta_star, FEATURE_NAMES, config, fit_normaliser(scenes["train"], config))
+    planner = PlannerConfig.from_mapping(cfg["planner"])
+    generator = torch.Generator().manual_seed(seed)
+    drawn, counts = {}, {}
+    for split in ("train", "test"):
+        drawn[split], counts[split] = laplace_demonstrations(
+            scenes[split], star, planner, generator
+        )
+    # theta*'s normaliser, not one refitted on the draws: the learned weights are then in
+    # theta*'s units and can be compared with it.
+    normaliser = star.normaliser
+    irl_config = IRLConfig.from_mapping(cfg["irl"])
+    # The placebo reads the same z series shuffled across neighbours and scenarios: it has
+    # the aware reward's flexibility without its information (the paper's caveat).
+    rng = placebo_rng(seed, "well_specified", z)
+    placebo_scenes = {
+        split: replace(d, z=shuffled_z(d.z, d.neighbour_mask, rng)) for split, d in drawn.items()
+    }
+    aware = f"z_{z}"
+    models = (
+        ("baseline", BASELINE_FEATURES, drawn),
+        (aware, FEATURE_NAMES, drawn),
+        ("placebo", FEATURE_NAMES, placebo_scenes),
+    )
+    fits, mee, boots = {}, {}, {}
+    for name, features, sets in models:
+        result, G, Hs = _fit(sets["train"], features, config, normaliser, irl_config)
+        if result.status in ("unbounded_in_scale", "no_demonstrations"):
+            raise DataError(f"IRL for {name} on the drawn demonstrations: {result.message}")
+        reward = LinearReward(result.theta_tensor(), features, config, normaliser)
+        fits[name] = result
+        out = plan(sets["test"], reward, planner)
+        mee[name] = mean_euclidean_error(out.states, sets["test"].ego_states)
+        boot = linearised_bootstrap(G, Hs, result, n_resamples=resamples, seed=seed)
+        del G, Hs
+        thetas = torch.as_tensor(boot.theta_array(), dtype=torch.float64)
+        boots[name] = mee_under_weights(sets["test"], reward, thetas, planner)
+    comparisons = {
+        reference: {
+            "paired": paired_statistics(mee[reference], mee[aware], seed=seed),
+            "two_stage": two_stage_intervals(
+                boots[reference] - boots[aware], mee[reference] - mee[aware], seed=seed
+            ),
+        }
+        for reference in ("baseline", "placebo")
+    }
+    effect = bool(theta_pz or theta_fz)
+    found, absent = effect_of_z(
+        comparisons["baseline"]["two_stage"][statistic]["ci_low"],
+        comparisons["placebo"]["two_stage"][statistic]["ci_low"],
+    )
+    passed = found if effect else absent
+    numbers = {
+        "z": z,
+        "c_p": config.c_p,
+        "c_f": config.c_f,
+        "statistic": statistic,
+        "theta_star": theta_star.tolist(),
+        "theta": {name: list(fit.theta) for name, fit in fits.items()},
+        "mee": {name: float(values.mean()) for name, values in mee.items()},
+        "aware": aware,
+        "comparisons": comparisons,
+        "counts": counts,
+    }
+    return passed, _report(numbers, effect, passed), numbers
+
+
+def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
+    def weights(values) -> str:
+        return ", ".join(f"{v:.3g}" for v in values)
+
+    z, statistic, aware = numbers["z"], numbers["statistic"], numbers["aware"]
+    lines = [
+        f"### Well-specified known-answer check (z: {z}, c_p = {numbers['c_p']:.3g}, "
+        f"c_f = {numbers['c_f']:.3g}; drawn test lane changes)",
+        "",
+        f"- theta* ({', '.join(FEATURE_NAMES)}): {weights(numbers['theta_star'])}",
+    ]
+    for name, theta in numbers["theta"].items():
+        lines.append(f"- learned theta_{name}: {weights(theta)}; MEE {numbers['mee'][name]:.4f} m")
+    for reference, c in numbers["comparisons"].items():
+        p = c["paired"]
+        lines.append(
+            f"- MEE_{reference} - MEE_{aware} (n = {p['n']}), weights fixed: mean "
+            f"{p['mean_diff']:+.4f} m [{p['ci_low']:+.4f}, {p['ci_high']:+.4f}], Wilcoxon "
+            f"p = {p['wilcoxon_p']:.2g}"
+        )
+        for name, j in c["two_stage"].items():
+            lines.append(
+                f"  - {name} {j['point']:+.4f} m, two-stage [{j['ci_low']:+.4f}, "
+                f"{j['ci_high']:+.4f}], above 0 in {100 * j['share_positive']:.0f} % of "
+                f"{j['n_resamples']} joint resamples"
+            )
+    for split, c in numbers["counts"].items():
+        lines.append(
+            f"- {split}: {c['kept']} of {c['scenarios']} scenarios kept ({c['not_converged']} "
+            f"plans not converged, {c['not_strict_maxima']} not strict maxima; "
+            f"{c['redrawn']} draws redrawn)"
+        )
+    where = {
+        r: position(c["two_stage"][statistic]["ci_low"], c["two_stage"][statistic]["ci_high"])
+        for r, c in numbers["comparisons"].items()
+    }
+    want = (
+        f"{aware} beats baseline and placebo: both {statistic} two-stage intervals above 0"
+        if effect
+        else f"{aware} does not beat the placebo: that {statistic} two-stage interval not above 0"
+    )
+    verdict = "PASSED" if passed else "FAILED"
+    lines += [
+        "",
+        f"- vs baseline the interval {where['baseline']}; vs placebo it {where['placebo']}.",
+        f"- check ({want}): {verdict}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run_dir", type=Path, help="a run of train.py experiment=known_answer")
+    parser.add_argument("--theta-pz", type=float, default=3.0, help="planted weight of phi_pz")
+    parser.add_argument("--theta-fz", type=float, default=0.0, help="planted weight of phi_fz")
+    parser.add_argument("--z", default="labels", help="the run's z source: labels, observed, ...")
+    parser.add_argument("--statistic", choices=sorted(STATISTICS), default="median")
+    parser.add_argument("--c-p", type=float, default=None, help="override the run's c_p")
+    parser.add_argument("--c-f", type=float, default=None, help="override the run's c_f")
+    parser.add_argument("--resamples", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=None, help="also write the report here")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(message)s")
+    torch.set_num_threads(1)
+
+    def run() -> tuple[bool, str]:
+        passed, text, _ = check(
+            args.run_dir,
+            args.theta_pz,
+            args.theta_fz,
+            args.resamples,
+            args.seed,
+            z=args.z,
+            statistic=args.statistic,
+            feature_overrides={
+                key: value
+                for key, value in (("c_p", args.c_p), ("c_f", args.c_f))
+                if value is not None
+            },
+        )
+        return passed, text
+
+    return run_check(run, args.out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

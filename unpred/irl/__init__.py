@@ -1,0 +1,35 @@
+"""Max-ent IRL with the Laplace approximation (docs/method/irl.md): the likelihood, its
+regulariser, screening of demonstrations, the bound-constrained solver, intervals of theta and
+draws from the fitted model."""
+
+from unpred.irl.solver import (
+    REGULARISATIONS,
+    IRLConfig,
+    IRLResult,
+    LaplaceEval,
+    best_scale,
+    combine,
+    fit_irl,
+    laplace_hessian,
+    laplace_log_likelihood,
+    laplace_value_and_grad,
+    null_direction,
+    screen_demonstrations,
+    smallest_regulariser,
+)
+
+__all__ = [
+    "REGULARISATIONS",
+    "IRLConfig",
+    "IRLResult",
+    "LaplaceEval",
+    "best_scale",
+    "combine",
+    "fit_irl",
+    "laplace_hessian",
+    "laplace_log_likelihood",
+    "laplace_value_and_grad",
+    "null_direction",
+    "screen_demonstrations",
+    "smallest_regulariser",
+]

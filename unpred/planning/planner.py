@@ -1,0 +1,346 @@
+"""Plan lane changes under a learned reward: argmax_u R(u) for every scenario at once (SPEC 7).
+
+Notation: N scenarios, K steps, state x = (x, y, psi) [3], action u = (v, omega) [2]. For each
+scenario, from its x_0 and with its neighbours replayed as recorded,
+
+    u* = argmax_{u in R^(K x 2)}  R(u) = sum_k theta^T phi(x_{k+1}, u_k),   x_{k+1} = f(x_k, u_k)
+
+is found by the batched optimisers of :mod:`unpred.planning.optimisers`
+(L-BFGS by default, damped exact
+Newton as an option) on the flattened actions (N, 2K). Every scenario has its own line search
+and stopping test and stops moving once converged. The few scenarios that L-BFGS leaves short
+of the tolerance after ``max_iter`` iterations (badly conditioned ones: the turn rates move the
+positions through a double sum) are finished by damped Newton with the exact Hessian
+(``polish_iter``); ``PlanResult.polished`` says which.
+
+Starts (``PlannerConfig.starts``), all neutral (none uses the human's actions after u_0):
+- "initial_speed": v = the ego's initial speed ``scene.ego_actions[:, 0, 0]``, omega = 0 (SPEC 7)
+- "desired_speed": v = ``scene.desired_speed``, the neighbours' mean speed, omega = 0
+- "target_lane_speed": v = mean recorded speed of the target-lane neighbours over the window
+  (the desired speed where the target lane is empty), omega = 0
+With several starts all of them are optimised in one batch, and each scenario keeps the start
+with the best reward among those that converged (the best reward overall if none did).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
+from unpred.planning.optimisers import (
+    LINE_SEARCHES,
+    OptimResult,
+    Status,
+    lbfgs_maximise,
+    newton_maximise,
+)
+from unpred.reward.dynamics import rollout
+from unpred.reward.features import StepContext, feature_indices, features_at, step_context
+from unpred.reward.linear import LinearReward
+from unpred.utils.devices import known_keys
+from unpred.utils.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+METHODS = ("lbfgs", "newton")
+TARGET_SLOTS = tuple(i for i, name in enumerate(NEIGHBOUR_SLOTS) if name.startswith("target"))
+
+
+def _initial_speed(scene: ScenarioBatch) -> Tensor:
+    return scene.ego_actions[:, 0, 0]
+
+
+def _desired_speed(scene: ScenarioBatch) -> Tensor:
+    return scene.desired_speed
+
+
+def _target_lane_speed(scene: ScenarioBatch) -> Tensor:
+    slots = list(TARGET_SLOTS)
+    mask = scene.neighbour_mask[:, slots].to(scene.neighbour_speed.dtype)
+    total = (scene.neighbour_speed[:, slots] * mask).sum(dim=(1, 2))
+    count = mask.sum(dim=(1, 2))
+    return torch.where(count > 0, total / count.clamp_min(1.0), scene.desired_speed)
+
+
+STARTS: dict[str, Callable[[ScenarioBatch], Tensor]] = {
+    "initial_speed": _initial_speed,
+    "desired_speed": _desired_speed,
+    "target_lane_speed": _target_lane_speed,
+}
+"""Start name -> the constant speed (N,) it drives at (with zero turn rate)."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """How to maximise the reward; defaults suit K = 70 highway lane changes.
+
+    - method: "lbfgs" (default) or "newton" (damped exact Newton, Hessian by autograd)
+    - max_iter: iterations per scenario of the main method
+    - polish_iter: damped-Newton iterations (exact Hessian) for the scenarios L-BFGS leaves
+      short of grad_tol after max_iter; 0 turns this off. A few lane changes are so badly
+      conditioned (the turn rates act on positions through a double sum) that L-BFGS, like
+      scipy's L-BFGS-B, crawls for thousands of iterations where Newton needs tens.
+    - history: L-BFGS (s, y) pairs per scenario
+    - grad_tol: stop a scenario at |dR/du|_inf / max(1, |R|) <= grad_tol
+    - line_search: "strong_wolfe" (default) or "armijo" (L-BFGS only)
+    - max_line_search: objective evaluations per line search
+    - starts: names from ``STARTS``, optimised together; the best reward is kept
+    - chunk_size: scenarios per optimiser call (0 = all at once), to bound memory
+    """
+
+    method: str = "lbfgs"
+    max_iter: int = 500
+    polish_iter: int = 50
+    history: int = 10
+    grad_tol: float = 1e-6
+    line_search: str = "strong_wolfe"
+    max_line_search: int = 25
+    starts: tuple[str, ...] = ("initial_speed",)
+    chunk_size: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "starts", tuple(self.starts))
+        if self.method not in METHODS:
+            raise ConfigError(f"planner method must be one of {METHODS}, got {self.method!r}")
+        if self.line_search not in LINE_SEARCHES:
+            raise ConfigError(
+                f"planner line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}"
+            )
+        unknown = [s for s in self.starts if s not in STARTS]
+        if unknown or not self.starts or len(set(self.starts)) != len(self.starts):
+            raise ConfigError(
+                f"planner starts must be distinct names from {sorted(STARTS)}, got {self.starts}"
+            )
+        if self.chunk_size < 0 or self.max_iter < 1 or self.polish_iter < 0:
+            raise ConfigError(
+                "planner needs chunk_size >= 0, max_iter >= 1 and polish_iter >= 0, got "
+                f"{self.chunk_size}, {self.max_iter}, {self.polish_iter}"
+            )
+        if not self.grad_tol > 0:
+            raise ConfigError(f"planner grad_tol must be > 0, got {self.grad_tol}")
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any] | None) -> PlannerConfig:
+        """From the ``planner`` config section (``_target_`` ignored, unknown keys refused)."""
+        items = {k: v for k, v in (values or {}).items() if k != "_target_"}
+        return cls(**known_keys(cls, items, "planner"))
+
+
+@dataclass
+class PlanResult:
+    """Planned trajectories of N scenarios; every field is batched.
+
+    - actions: (N, K, 2) u*_0..u*_{K-1}
+    - states: (N, K+1, 3) x_0..x_K rolled out from the scenario's x_0 by ``actions``
+    - reward: (N,) R(u*)
+    - iterations, evaluations: (N,) int64 of the kept start
+    - grad_norm: (N,) |dR/du|_inf at u*; relative_grad: grad_norm / max(1, |reward|)
+    - converged: (N,) bool, relative_grad <= grad_tol
+    - status: (N,) int64 ``unpred.planning.optimisers.Status`` codes
+    - polished: (N,) bool, finished by Newton after L-BFGS (iterations count both)
+    - start: (N,) int64 index into ``starts`` of the kept start
+    """
+
+    actions: Tensor
+    states: Tensor
+    reward: Tensor
+    iterations: Tensor
+    evaluations: Tensor
+    grad_norm: Tensor
+    relative_grad: Tensor
+    converged: Tensor
+    status: Tensor
+    polished: Tensor
+    start: Tensor
+    starts: tuple[str, ...] = field(default=())
+
+    @classmethod
+    def concat(cls, parts: list[PlanResult]) -> PlanResult:
+        tensors = {
+            name: torch.cat([getattr(p, name) for p in parts])
+            for name in cls.__dataclass_fields__
+            if name != "starts"
+        }
+        return cls(**tensors, starts=parts[0].starts)
+
+
+def start_actions(scene: ScenarioBatch, name: str) -> Tensor:
+    """Constant-speed, zero-turn-rate actions (N, K, 2) of start ``name``."""
+    if name not in STARTS:
+        raise ConfigError(f"unknown planner start {name!r}; known: {sorted(STARTS)}")
+    speed = STARTS[name](scene).to(torch.float64)
+    actions = torch.zeros(
+        scene.num_scenarios, scene.horizon, 2, dtype=torch.float64, device=speed.device
+    )
+    actions[..., 0] = speed[:, None]
+    return actions
+
+
+class ScenarioObjective:
+    """R(u) = ``reward.total`` of flattened actions, for any subset of a batch's scenarios.
+
+    ``objective(u, rows)``: u (n, 2K) flattened actions (v_0, omega_0, v_1, ...), rows (n,)
+    int64 -> (n,) rewards, where row r is scenario r mod N (so that stacked starts share one
+    scene). The scene's per-step neighbour and lane data (``features.step_context``) are
+    gathered and checked once here instead of at every evaluation; the value is that of
+    ``reward.total`` (a test holds them equal). ``theta`` (N, p), if given, weights each
+    scenario's features with its own row instead of ``reward.theta``.
+    """
+
+    def __init__(self, scene: ScenarioBatch, reward: LinearReward, theta: Tensor | None = None):
+        self.n, self.k = scene.num_scenarios, scene.horizon
+        self.x0 = scene.ego_states[:, 0].to(torch.float64)
+        self.context = step_context(scene, torch.float64)
+        self.reward = reward
+        self.index = feature_indices(reward.features)
+        p = len(self.index)
+        if theta is not None and tuple(theta.shape) != (self.n, p):
+            raise ConfigError(
+                f"per-scenario theta has shape {tuple(theta.shape)}, expected ({self.n}, {p})"
+            )
+        self.theta = (reward.theta if theta is None else theta).to(self.x0)
+
+    def __call__(self, u: Tensor, rows: Tensor) -> Tensor:
+        scenarios = rows % self.n
+        context = StepContext(*(t[scenarios] for t in self.context))
+        actions = u.view(-1, self.k, 2)
+        states = rollout(self.x0[scenarios], actions)
+        raw = features_at(states, actions, context, self.reward.config)
+        summed = self.reward.normaliser.apply(raw)[..., self.index].sum(dim=1)
+        if self.theta.dim() == 1:
+            return summed @ self.theta
+        # A row-wise product rounds differently from the matrix product above, so a plan near
+        # a fork of the reward (pass a car or fall back) can end in the other local optimum
+        # (benchmarks/bench_two_stage.py counts them).
+        return (summed * self.theta[scenarios]).sum(dim=-1)
+
+
+def _optimise(
+    scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig, theta: Tensor | None
+) -> PlanResult:
+    """Plan one chunk: all starts stacked into one batch of len(starts) * N rows."""
+    n, k = scene.num_scenarios, scene.horizon
+    u0 = torch.cat([start_actions(scene, s) for s in config.starts]).reshape(-1, 2 * k)
+    objective = ScenarioObjective(scene, reward, theta)
+    if config.method == "lbfgs":
+        out = lbfgs_maximise(
+            objective,
+            u0,
+            max_iter=config.max_iter,
+            history=config.history,
+            grad_tol=config.grad_tol,
+            line_search=config.line_search,
+            max_line_search=config.max_line_search,
+            row_indexed=True,
+        )
+        polished = _polish(objective, out, config)
+    else:
+        out = newton_maximise(
+            objective,
+            u0,
+            max_iter=config.max_iter,
+            grad_tol=config.grad_tol,
+            max_line_search=config.max_line_search,
+            row_indexed=True,
+        )
+        polished = torch.zeros_like(out.converged)
+    best = _best_start(out, n, len(config.starts))
+    pick = best * n + torch.arange(n, device=best.device)
+    actions = out.x[pick].view(n, k, 2)
+    x0 = scene.ego_states[:, 0].to(actions)
+    states = torch.cat([x0[:, None], rollout(x0, actions)], dim=1)
+    return PlanResult(
+        actions=actions,
+        states=states,
+        reward=out.value[pick],
+        iterations=out.iterations[pick],
+        evaluations=out.evaluations[pick],
+        grad_norm=out.grad_norm[pick],
+        relative_grad=out.relative_grad[pick],
+        converged=out.converged[pick],
+        status=out.status[pick],
+        polished=polished[pick],
+        start=best,
+        starts=config.starts,
+    )
+
+
+def _polish(objective: ScenarioObjective, out: OptimResult, config: PlannerConfig) -> Tensor:
+    """Finish the unconverged finite rows of ``out`` by damped Newton, in place; (rows,) mask."""
+    todo = ~out.converged & (out.status != Status.NON_FINITE)
+    if config.polish_iter == 0 or not todo.any():
+        return torch.zeros_like(todo)
+    rows = torch.nonzero(todo).flatten()
+    log.info("polishing %d plans with damped Newton", rows.numel())
+    newton = newton_maximise(
+        lambda u, sub: objective(u, rows[sub]),
+        out.x[rows],
+        max_iter=config.polish_iter,
+        grad_tol=config.grad_tol,
+        max_line_search=config.max_line_search,
+        row_indexed=True,
+    )
+    # Newton's line search only accepts increases, so the polished point is never worse
+    for name in ("x", "value", "grad_norm", "relative_grad", "converged", "status"):
+        getattr(out, name)[rows] = getattr(newton, name)
+    out.iterations[rows] += newton.iterations
+    out.evaluations[rows] += newton.evaluations
+    return todo
+
+
+def _best_start(out: OptimResult, n: int, n_starts: int) -> Tensor:
+    """(N,) index of the start with the best reward, converged starts preferred."""
+    value = out.value.view(n_starts, n)
+    converged = out.converged.view(n_starts, n)
+    any_converged = converged.any(dim=0, keepdim=True)
+    eligible = converged | ~any_converged
+    masked = torch.where(eligible, value, torch.full_like(value, -torch.inf))
+    return masked.argmax(dim=0)
+
+
+def plan(
+    scene: ScenarioBatch,
+    reward: LinearReward,
+    config: PlannerConfig,
+    theta: Tensor | None = None,
+) -> PlanResult:
+    """Maximise ``reward.total`` over the actions of every scenario of ``scene``.
+
+    ``theta`` (N, p), optional: one weight vector per scenario in place of ``reward.theta``
+    (the reward's features and normaliser are kept), so that many rewards plan in one batch.
+    Runs on the device of the scene's tensors, in float64. Returns a :class:`PlanResult` with
+    N = ``len(scene)`` rows, in the scene's order.
+    """
+    scene = scene.to(dtype=torch.float64)
+    n = scene.num_scenarios
+    size = config.chunk_size or max(n, 1)
+    parts = [
+        _optimise(
+            scene.select(slice(i, i + size)),
+            reward,
+            config,
+            None if theta is None else theta[i : i + size],
+        )
+        for i in range(0, max(n, 1), size)
+    ]
+    result = PlanResult.concat(parts) if len(parts) > 1 else parts[0]
+    n_ok = int(result.converged.sum())
+    log.info(
+        "planned %d scenarios (%s, starts %s): %d converged, median %d iterations",
+        n,
+        config.method,
+        ",".join(config.starts),
+        n_ok,
+        int(result.iterations.median()) if n else 0,
+    )
+    if n_ok < n:
+        log.warning(
+            "%d of %d plans did not reach relative gradient %.1e", n - n_ok, n, config.grad_tol
+        )
+    return result

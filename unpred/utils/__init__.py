@@ -1,0 +1,1 @@
+"""Shared plumbing: atomic artefacts and fingerprints, errors, devices, the command wrapper."""
