@@ -29,6 +29,7 @@ from unpred.reward.dynamics import rollout
 from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
 from unpred.reward.linear import LinearReward
 from unpred.utils.errors import ConfigError, DataError
+from unpred.utils.options import build
 
 F64 = torch.float64
 
@@ -291,8 +292,8 @@ def test_input_errors_name_what_is_wrong():
         IRLConfig(regularisation="levine")
     with pytest.raises(ConfigError, match="theta_init"):
         fit_irl(G, Hs, IRLConfig(theta_init=[1.0, 1.0]))
-    with pytest.raises(ConfigError, match="irl: unknown key"):
-        IRLConfig.from_mapping({"regularization": "fixed"})
+    with pytest.raises(ConfigError, match="irl.regularization: Key .regularization. not in"):
+        build(IRLConfig, {"regularization": "fixed"}, "irl")
 
 
 def test_config_file_builds_the_config():
@@ -301,7 +302,8 @@ def test_config_file_builds_the_config():
 
     conf = OmegaConf.load(Path(__file__).parents[1] / "conf" / "irl" / "laplace.yaml")
     assert isinstance(instantiate(conf), IRLConfig)
-    assert IRLConfig.from_mapping(conf) == IRLConfig()
+    values = {k: v for k, v in conf.items() if k != "_target_"}
+    assert build(IRLConfig, values, "irl") == IRLConfig()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

@@ -208,7 +208,7 @@ def test_bootstrap_is_reproducible_and_depends_on_the_seed():
 
 
 def test_bootstrap_counts_and_leaves_out_failed_refits(monkeypatch):
-    import unpred.irl.uncertainty as module
+    import unpred.irl.uncertainty.bootstrap as module
 
     calls = []
 

@@ -7,10 +7,10 @@ import torch
 
 from unpred.planning.optimisers import (
     Status,
-    _strong_wolfe,
     autograd_hessian,
     lbfgs_maximise,
     newton_maximise,
+    strong_wolfe,
 )
 from unpred.utils.errors import ConfigError
 
@@ -118,7 +118,7 @@ def test_strong_wolfe_conditions_hold_per_row():
     def evaluate(z, sub):
         return value_grad(z)
 
-    ls = _strong_wolfe(evaluate, x, f0, g0, d, gtd0, t0, max_evals=30)
+    ls = strong_wolfe(evaluate, x, f0, g0, d, gtd0, t0, max_evals=30)
     assert ls.ok.all()
     f_t, g_t = value_grad(x + ls.t[:, None] * d)
     assert torch.allclose(ls.f, f_t) and torch.allclose(ls.g, g_t)

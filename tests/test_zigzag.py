@@ -37,6 +37,7 @@ from unpred.reward.features import (
 from unpred.reward.linear import LinearReward
 from unpred.unpredictability.measure import compute_z
 from unpred.utils.errors import ConfigError, DataError
+from unpred.utils.options import build
 
 SLOT = NEIGHBOUR_SLOTS.index("target_preceding")
 LEAD = 2 + 30  # n + H: the first z step's history starts this many frames before x_0
@@ -328,18 +329,39 @@ def change_cell(d):
     [
         ({"amplitude_m": -1.0}, "amplitude_m=-1.0"),
         ({"amplitude_m": float("nan")}, "amplitude_m=nan"),
-        ({"amplitude_m": "big"}, "must be a number"),
+        ({"amplitude_m": "big"}, r"zigzag\.amplitude_m: Value 'big' .*converted to Float"),
         ({"period_s": 0.2}, "period_s=0.2"),
         ({"slot": "left"}, "slot='left'"),
         ({"scenario": -1}, "scenario=-1"),
-        ({"scenario": 1.5}, "scenario=1.5"),
-        ({"snapshot_step": True}, "snapshot_step=True"),
-        ({"amplitude": 1.0}, "unknown key"),
+        ({"scenario": 1.5}, r"zigzag\.scenario: Value '1\.5' .*converted to Integer"),
+        ({"snapshot_step": True}, r"zigzag\.snapshot_step: Value 'True' .*converted to Integer"),
+        ({"amplitude": 1.0}, r"zigzag\.amplitude: Key 'amplitude' not in 'ZigzagConfig'"),
     ],
 )
 def test_bad_config_is_a_config_error(values, message):
     with pytest.raises(ConfigError, match=message):
-        ZigzagConfig.from_dict(values)
+        build(ZigzagConfig, values, "zigzag")
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"amplitude_m": "big"}, "must be a number"),
+        ({"scenario": 1.5}, "scenario=1.5"),
+        ({"snapshot_step": True}, "snapshot_step=True"),
+    ],
+)
+def test_config_built_directly_checks_its_types(values, message):
+    with pytest.raises(ConfigError, match=message):
+        ZigzagConfig(**values)
+
+
+def test_run_zigzag_reads_the_planner_section_without_its_target(
+    scenes, world, constant_velocity, rewards
+):
+    section = {"_target_": "unpred.planning.planner.PlannerConfig", "max_itr": 5}
+    with pytest.raises(ConfigError, match=r"planner\.max_itr"):
+        run_zigzag(scenes, world.tracks, constant_velocity, {}, rewards, section, {})
 
 
 def test_run_zigzag_refuses_bad_requests(scenes, world, constant_velocity, rewards):

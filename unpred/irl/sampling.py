@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from unpred.irl.solver import combine
+from unpred.irl.likelihood import combine
 from unpred.utils.errors import DataError
 
 log = logging.getLogger(__name__)

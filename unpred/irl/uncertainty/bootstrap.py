@@ -1,22 +1,14 @@
-"""Uncertainty of the learned reward weights theta_w (5) and theta_w+ (7) (SPEC 6).
+"""Bootstrap of the IRL weights over demonstrations (docs/method/irl.md).
 
-Notation
-- N demonstrations, p features, D = 2K flattened actions; G (N, p, D) and Hs (N, p, D, D) the
-  per-feature gradients and Hessians of :mod:`unpred.irl`.
-- theta_hat (p,): the maximum-likelihood weights, theta >= 0; the free weights are those with
-  theta_j > 0, the others sit at the bound 0.
-- I = -d2(sum_n L_n)/dtheta^2 over the free weights: the observed information;
-  Sigma = I^-1 (p, p) is ``IRLResult.covariance`` (theta_r held fixed).
-- z = Phi^-1((1 + confidence) / 2), the two-sided normal quantile.
+Shapes as in :mod:`unpred.irl.likelihood`: G (N, p, D), Hs (N, p, D, D); theta_hat (p,) the
+maximum-likelihood weights, Sigma (p, p) their covariance from the observed information
+(:mod:`unpred.irl.uncertainty.wald`).
 
-Two intervals per weight:
-- Wald: theta_j +- z sqrt(Sigma_jj), clipped at 0 from below (theta >= 0). It is the
-  asymptotic normal interval of a free weight; a weight at the bound has none (below).
-- Bootstrap: B resamples of the N demonstrations, drawn with replacement, each refitted by
-  :func:`unpred.irl.fit_irl` from theta_hat's direction (``method: refit``); the percentile
-  interval, standard deviation, covariance and correlation of the refitted weights. It
-  assumes no normality and copes with the bound: a weight that is 0 in many resamples gets
-  a lower end of 0.
+- Bootstrap (:func:`bootstrap_theta`): B resamples of the N demonstrations, drawn with
+  replacement, each refitted by :func:`unpred.irl.fit_irl` from theta_hat's direction
+  (``method: refit``); the percentile interval, standard deviation, covariance and
+  correlation of the refitted weights. It assumes no normality and copes with the bound: a
+  weight that is 0 in many resamples gets a lower end of 0.
 - Linearised bootstrap (``method: linearised``, :func:`linearised_bootstrap`): the same
   resamples, each solved by one Newton step from theta_hat with the full-data information,
   theta_b = max(0, theta_hat + Sigma sum_n (c_bn - 1) dL_n/dtheta) over the free weights
@@ -24,11 +16,6 @@ Two intervals per weight:
   gradients once and costs microseconds per resample, so thousands of resamples are cheap;
   it is the one-step bootstrap of the M-estimator (first order in 1/sqrt(N), like Wald),
   but keeps the bound and the empirical, possibly skewed, distribution of the scores.
-
-Correlations: phi_pz is phi_p with each gap shrunk by c_p z^2 (phi_fz likewise phi_f), so with
-small z their gradients are nearly parallel; the data then fix theta_p + theta_pz far better
-than either weight, and the two weights are strongly negatively correlated. A correlation
-near -1 says the split between the pair is not identified, whatever each interval says.
 
 Cost: one refit per resample, on a copy of the resampled rows of G and Hs written into one
 reused buffer (one pass over N p D^2 numbers, less than one likelihood evaluation). On lane
@@ -49,65 +36,19 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
-import pandas as pd
-import scipy.stats
 import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from unpred.irl.solver import IRLConfig, IRLResult, _json_safe, fit_irl, laplace_value_and_grad
+from unpred.irl.likelihood import laplace_value_and_grad
+from unpred.irl.result import IRLConfig, IRLResult, json_safe
+from unpred.irl.solver import fit_irl
+from unpred.irl.uncertainty.wald import as_float_array, normal_quantile
 from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
 
 ACCEPTED_STATUSES = ("converged", "regularised")
-CORRELATION_PAIRS = (("phi_p", "phi_pz"), ("phi_f", "phi_fz"))
-TABLE_COLUMNS = ("theta", "se", "wald_low", "wald_high", "boot_low", "boot_high", "boot_se")
-MISSING_CELL = "–"  # no interval: a weight at the bound, or no bootstrap
-
-
-def _normal_quantile(confidence: float) -> float:
-    """z with P(|N(0, 1)| <= z) = confidence."""
-    if not 0.0 < confidence < 1.0:
-        raise ConfigError(f"confidence must be in (0, 1), got {confidence}")
-    return float(scipy.stats.norm.ppf(0.5 * (1.0 + confidence)))
-
-
-def _as_float_array(values: Sequence[Any]) -> np.ndarray:
-    """A list with None entries (JSON's missing values) as a float array with NaN there."""
-    return np.array([[math.nan if v is None else v for v in row] for row in values], dtype=float)
-
-
-# --------------------------------------------------------------------------------------------
-# Wald intervals from the observed information
-# --------------------------------------------------------------------------------------------
-
-
-def wald_intervals(result: IRLResult, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """theta_j +- z SE_j from the observed information, clipped at 0 from below.
-
-    A weight at the bound theta_j = 0 gets NaN: there the bounded estimator is not
-    asymptotically normal (its distribution is a point mass at 0 plus half a normal), and
-    :func:`unpred.irl.fit_irl` computes no information for it, so no symmetric interval
-    describes it (the bootstrap percentile interval does). A free weight with a singular
-    information gets [0, inf]. A result without standard errors (no optimum) gets NaN.
-
-    Returns:
-        (low (p,), high (p,)).
-    """
-    z = _normal_quantile(confidence)
-    theta = np.asarray(result.theta, dtype=float)
-    if len(result.standard_errors) != len(theta):
-        nan = np.full(len(theta), math.nan)
-        return nan, nan.copy()
-    se = np.array([math.nan if s is None else s for s in result.standard_errors], dtype=float)
-    low = np.clip(theta - z * se, 0.0, None)  # NaN stays NaN
-    return low, theta + z * se
-
-
-# --------------------------------------------------------------------------------------------
-# Bootstrap over demonstrations
-# --------------------------------------------------------------------------------------------
 
 
 @dataclass
@@ -153,12 +94,12 @@ class BootstrapResult:
 
     def interval(self, confidence: float) -> tuple[np.ndarray, np.ndarray]:
         """Percentile interval (low (p,), high (p,)) at any level; NaN with < 2 refits."""
-        _normal_quantile(confidence)  # validates the level
+        normal_quantile(confidence)  # validates the level
         return _percentile_interval(self.theta_array(), confidence)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-safe: non-finite floats become None."""
-        return _json_safe(asdict(self))
+        return json_safe(asdict(self))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> BootstrapResult:
@@ -247,7 +188,7 @@ def bootstrap_theta(
         raise ConfigError(f"{len(names)} feature names for {p} features")
     if n_resamples < 2:
         raise ConfigError(f"n_resamples must be >= 2, got {n_resamples}")
-    _normal_quantile(confidence)
+    normal_quantile(confidence)
     start = _check_start(theta_hat.cpu() if isinstance(theta_hat, Tensor) else theta_hat, p)
     refit_config = replace(config, theta_init=[float(v) for v in start])
 
@@ -347,14 +288,14 @@ def linearised_bootstrap(
     names = list(result.feature_names)
     if n_resamples < 2:
         raise ConfigError(f"n_resamples must be >= 2, got {n_resamples}")
-    _normal_quantile(confidence)
+    normal_quantile(confidence)
     theta = np.asarray(result.theta, dtype=float)
     start = _check_start(theta, len(theta))
     G, Hs = used_demonstrations(G, Hs, result)
     n = G.shape[0]
     scores = laplace_value_and_grad(theta, G, Hs, result.theta_r).grad.cpu().numpy()  # (N, p)
     free = np.flatnonzero(theta > 0)
-    cov = _as_float_array(result.covariance)[np.ix_(free, free)]
+    cov = as_float_array(result.covariance)[np.ix_(free, free)]
     rng = np.random.default_rng(seed)
     counts = rng.multinomial(n, np.full(n, 1.0 / n), size=n_resamples)  # (B, N)
     thetas = np.tile(theta, (n_resamples, 1))
@@ -367,160 +308,3 @@ def linearised_bootstrap(
         names, start, n, seed, confidence, thetas, {"linearised": n_resamples}, [],
         "linearised", n_resamples,
     )  # fmt: skip
-
-
-# --------------------------------------------------------------------------------------------
-# Tables
-# --------------------------------------------------------------------------------------------
-
-
-def _check_features(features: Sequence[str], names: Sequence[str], what: str) -> None:
-    if names and list(names) != list(features):
-        raise DataError(f"{what} has the features {list(names)}, not {list(features)}")
-
-
-def weight_table(
-    features: Sequence[str],
-    result: IRLResult,
-    boot: BootstrapResult | None = None,
-    confidence: float = 0.95,
-) -> pd.DataFrame:
-    """One row per feature (index ``feature``) with the columns :data:`TABLE_COLUMNS`.
-
-    theta, se (NaN at the bound), wald_low / wald_high (:func:`wald_intervals`), and
-    boot_low / boot_high / boot_se from ``boot`` at the same ``confidence`` (NaN without one).
-    ``df.attrs`` holds confidence, status, n_resamples and n_accepted.
-    """
-    features = list(features)
-    _check_features(features, result.feature_names, "the IRL result")
-    if len(result.theta) != len(features):
-        raise DataError(f"the IRL result has {len(result.theta)} weights for {features}")
-    low, high = wald_intervals(result, confidence)
-    se = [math.nan if s is None else s for s in result.standard_errors] or [math.nan] * len(low)
-    nan = np.full(len(features), math.nan)
-    boot_low, boot_high, boot_se = nan, nan, nan
-    if boot is not None:
-        _check_features(features, boot.feature_names, "the bootstrap")
-        boot_low, boot_high = boot.interval(confidence)
-        boot_se = np.array([math.nan if v is None else v for v in boot.se], dtype=float)
-    df = pd.DataFrame(
-        {
-            "theta": result.theta,
-            "se": se,
-            "wald_low": low,
-            "wald_high": high,
-            "boot_low": boot_low,
-            "boot_high": boot_high,
-            "boot_se": boot_se,
-        },
-        index=pd.Index(features, name="feature"),
-    )
-    df.attrs.update(
-        confidence=confidence,
-        status=result.status,
-        n_resamples=0 if boot is None else boot.n_resamples,
-        n_accepted=0 if boot is None else boot.n_accepted,
-    )
-    return df
-
-
-def _correlation(cov: np.ndarray, i: int, j: int) -> float:
-    denominator = math.sqrt(cov[i, i] * cov[j, j]) if cov[i, i] * cov[j, j] > 0 else math.nan
-    return float(np.clip(cov[i, j] / denominator, -1.0, 1.0))  # NaN stays NaN
-
-
-def weight_correlations(
-    features: Sequence[str], result: IRLResult, boot: BootstrapResult | None = None
-) -> dict[str, dict[str, float]]:
-    """Correlation of the weights of (phi_p, phi_pz) and (phi_f, phi_fz), where both are present.
-
-    Returns ``{"phi_p~phi_pz": {"information": r, "bootstrap": r}, ...}``: from the observed
-    information's covariance (NaN where a weight is at the bound or the information is
-    singular) and from the bootstrap's (NaN without one, or where a weight never varies).
-    """
-    features = list(features)
-    _check_features(features, result.feature_names, "the IRL result")
-    p = len(features)
-    info_cov = (
-        _as_float_array(result.covariance) if result.covariance else np.full((p, p), math.nan)
-    )
-    boot_cov = np.full((p, p), math.nan)
-    if boot is not None:
-        _check_features(features, boot.feature_names, "the bootstrap")
-        boot_cov = _as_float_array(boot.covariance)
-    out: dict[str, dict[str, float]] = {}
-    for a, b in CORRELATION_PAIRS:
-        if a in features and b in features:
-            i, j = features.index(a), features.index(b)
-            out[f"{a}~{b}"] = {
-                "information": _correlation(info_cov, i, j),
-                "bootstrap": _correlation(boot_cov, i, j),
-            }
-    return out
-
-
-def _number(value: float) -> str:
-    return MISSING_CELL if math.isnan(value) else f"{value:.4g}"
-
-
-def _interval_cell(low: float, high: float) -> str:
-    if math.isnan(low) or math.isnan(high):
-        return MISSING_CELL
-    return f"[{low:.4g}, {high:.4g}]"
-
-
-def _model_markdown(
-    model: str, table: pd.DataFrame, correlations: Mapping[str, Mapping[str, float]]
-) -> list[str]:
-    missing = [c for c in TABLE_COLUMNS if c not in table.columns]
-    if missing:
-        raise DataError(f"not a weight table: columns {missing} are missing", column=model)
-    level = f"{100 * table.attrs.get('confidence', 0.95):g} %"
-    header = ("Feature", "theta", "SE", f"Wald {level} CI", f"Bootstrap {level} CI", "Bootstrap SE")
-    lines = [f"#### {model}", "", "| " + " | ".join(header) + " |"]
-    lines.append("|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|")
-    for feature, row in table.iterrows():
-        cells = [
-            str(feature),
-            _number(row.theta),
-            _number(row.se),
-            _interval_cell(row.wald_low, row.wald_high),
-            _interval_cell(row.boot_low, row.boot_high),
-            _number(row.boot_se),
-        ]
-        lines.append("| " + " | ".join(cells) + " |")
-    n_boot = f"{table.attrs.get('n_accepted', 0)} of {table.attrs.get('n_resamples', 0)}"
-    status = table.attrs.get("status", "?")
-    lines += ["", f"IRL status: {status}; bootstrap resamples used: {n_boot}."]
-    for pair, values in correlations.items():
-        a, b = pair.split("~")
-        lines.append(
-            f"- correlation of the weights of {a} and {b}: "
-            f"{_number(values['information'])} (observed information), "
-            f"{_number(values['bootstrap'])} (bootstrap)"
-        )
-    return lines + [""]
-
-
-def format_weights_markdown(
-    tables: Mapping[str, tuple[pd.DataFrame, Mapping[str, Mapping[str, float]]]], title: str
-) -> str:
-    """One table per reward model (``tables[model] = (weight_table, weight_correlations)``).
-
-    Each lists theta with its standard error and both intervals beside it, then a line per
-    correlation pair; a legend at the end says how the intervals were made.
-    """
-    if not tables:
-        raise DataError("no reward models to tabulate")
-    lines = [f"### {title}", ""]
-    for model, (table, correlations) in tables.items():
-        lines += _model_markdown(model, table, correlations)
-    lines += [
-        "Wald: theta ± z SE from the observed information, clipped at 0; "
-        f"{MISSING_CELL} for a weight at the bound 0, where the estimator is not normal. "
-        "Bootstrap: percentile interval and standard deviation of theta over demonstrations "
-        "resampled with replacement (refitted, or one Newton step from theta for the "
-        "linearised bootstrap).",
-        "",
-    ]
-    return "\n".join(lines)
