@@ -1,9 +1,9 @@
 """Benchmark: smoothing, lane-change detection and scenario extraction on a big tracks table.
 
-The table is made here by a simple vectorised generator (it is not the synthetic world of SPEC
-10, only traffic of the right size and shape): three 15-minute periods on a straight 5-lane
-road (3.7 m lanes), vehicles entering at y = 0 at random frames with a constant speed of
-8-30 m/s, each track 15-35 s long; 40 % of them change to a neighbouring lane once, with a
+The table is made here by a simple vectorised generator (it is not the synthetic world of
+docs/method/synthetic_world.md, only traffic of the right size and shape): three 15-minute periods
+on a straight 5-lane road (3.7 m lanes), vehicles entering at y = 0 at random frames with a constant
+speed of 8-30 m/s, each track 15-35 s long; 40 % of them change to a neighbouring lane once, with a
 4 s cosine-shaped lateral move whose label flips as the centre crosses the lane line. Positions
 carry 0.2 m of Gaussian noise, as NGSIM's do, so the smoothing has work to do.
 

@@ -1,8 +1,8 @@
 """Benchmark: the batched planner against scipy L-BFGS-B run scenario by scenario.
 
-Both maximise the same 7-feature reward (SPEC 5) on the same scenes in the same process, with
-the same gradient (torch autograd of ``LinearReward.total``), the same start (constant initial
-speed, zero turn rate), the same L-BFGS memory and the same stopping rule
+Both maximise the same 7-feature reward (docs/method/features.md) on the same scenes in the same
+process, with the same gradient (torch autograd of ``LinearReward.total``), the same start (constant
+initial speed, zero turn rate), the same L-BFGS memory and the same stopping rule
 |dR/du|_inf / max(1, |R|) <= 1e-6 (scipy stops through its callback). The batched planner runs
 on ``--device``; the reference always runs on the CPU.
 

@@ -27,6 +27,7 @@ import json
 import logging
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -111,7 +112,8 @@ def training_throughput(tracks: pd.DataFrame, steps: int, batch_size: int) -> fl
     start = time.perf_counter()
     for i, batch in enumerate(batches):
         # current_epoch is 0 outside a Trainer: switch phases by hand to time both losses.
-        lit.training_config["pretrain_epochs"] = 1 if i < len(batches) // 2 else 0
+        phase = 1 if i < len(batches) // 2 else 0
+        lit.training_config = replace(lit.training_config, pretrain_epochs=phase)
         loss, _ = lit.training_loss(batch)
         opt.zero_grad()
         loss.backward()

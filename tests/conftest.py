@@ -6,6 +6,8 @@ from pathlib import Path
 import pytest
 import torch
 
+import unpred.schema  # noqa: F401  (registers the config schemas before any test composes)
+
 torch.set_num_threads(1)
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 

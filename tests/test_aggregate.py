@@ -2,11 +2,18 @@
 
 import json
 import math
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
+from hydra import compose, initialize_config_dir
 
 from unpred.experiments.aggregate import (
+    CONFIG_NAME,
+    AggregateConfig,
     best_job,
     collect_jobs,
     flatten_metrics,
@@ -14,10 +21,21 @@ from unpred.experiments.aggregate import (
     parse_override,
     write_summary,
 )
+from unpred.utils.cli import CONF_DIR
 from unpred.utils.errors import ConfigError
+from unpred.utils.hydra_app import run_app
 
 T_P = "reward.feature_config.t_p"
 C = "reward.feature_config.c"
+REPO = Path(__file__).resolve().parent.parent
+QUIET = ("hydra/job_logging=none", "hydra/hydra_logging=none")
+"""Hydra leaves the test process's logging alone."""
+
+
+def command(tmp_path, *overrides: str) -> int:
+    """Exit status of ``python -m unpred.experiments.aggregate OVERRIDES``, run in-process
+    (Hydra's own files in tmp_path/hydra)."""
+    return run_app(main, [*overrides, f"hydra.run.dir={tmp_path / 'hydra'}", *QUIET])
 
 
 def make_job(root, num, overrides, metrics=None, raw_metrics=None):
@@ -96,8 +114,8 @@ def test_write_summary_files(sweep, tmp_path):
     assert json.loads(paths["best"].read_text())["job"] == 2
 
 
-def test_main_writes_into_the_sweep_folder_and_names_the_best(sweep, capsys):
-    assert main([str(sweep), "--metric", "test/mee_wplus"]) == 0
+def test_main_writes_into_the_sweep_folder_and_names_the_best(sweep, tmp_path, capsys):
+    assert command(tmp_path, f"multirun_dir={sweep}", "metric=test/mee_wplus") == 0
     out = capsys.readouterr().out
     assert f"best: job 0 with test/mee_wplus = 3 (lowest): {T_P}=1.0 {C}=0.5" in out
     assert "missing" in out
@@ -109,6 +127,8 @@ def test_main_writes_into_the_sweep_folder_and_names_the_best(sweep, capsys):
         "value": 3.0,
     }
     assert (sweep / "sweep_summary.csv").is_file() and (sweep / "sweep_summary.md").is_file()
+    assert command(tmp_path, f"multirun_dir={sweep}", f"out={tmp_path / 'elsewhere'}") == 0
+    assert json.loads((tmp_path / "elsewhere" / "best.json").read_text())["job"] == 2
 
 
 def test_failed_jobs_are_listed_and_jobs_sort_numerically(tmp_path):
@@ -157,15 +177,15 @@ def test_override_key_named_like_a_fixed_column_is_prefixed(tmp_path):
 def test_bad_folders_exit_with_code_2(tmp_path, capsys):
     empty = tmp_path / "empty"
     empty.mkdir()
-    assert main([str(empty)]) == 2
+    assert command(tmp_path, f"multirun_dir={empty}") == 2
     assert f"{empty}: no job subfolders" in capsys.readouterr().err
 
-    assert main([str(tmp_path / "nowhere")]) == 2
+    assert command(tmp_path, f"multirun_dir={tmp_path / 'nowhere'}") == 2
     assert "not a folder" in capsys.readouterr().err
 
     make_job(tmp_path / "unfinished", 0, ["seed=1"])
     make_job(tmp_path / "unfinished", 1, ["seed=2"], {"test/mee_w": 1.0})
-    assert main([str(tmp_path / "unfinished")]) == 2
+    assert command(tmp_path, f"multirun_dir={tmp_path / 'unfinished'}") == 2
     err = capsys.readouterr().err
     assert f"{tmp_path / 'unfinished'}: no job has the metric 'train/mee_wplus'" in err
     assert "test/mee_w" in err  # the metrics it does have
@@ -175,3 +195,45 @@ def test_bad_folders_exit_with_code_2(tmp_path, capsys):
         bad = make_job(tmp_path / "broken", 0, [])
         (bad / ".hydra" / "overrides.yaml").write_text("- [unclosed\n", encoding="utf-8")
         collect_jobs(tmp_path / "broken")
+
+
+def test_bad_keys_are_bad_input_naming_the_key(sweep, tmp_path, capsys):
+    for overrides, named in (
+        ((f"multirun_dir={sweep}", "metrc=test/mee_wplus"), "'metrc'"),  # fails at composition
+        ((f"multirun_dir={sweep}", "+metrc=test/mee_wplus"), "metrc"),
+        (("metric=test/mee_wplus",), "multirun_dir"),  # left ???
+    ):
+        assert command(tmp_path, *overrides) == 2, overrides
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0], (overrides, err)
+    assert not (sweep / "best.json").exists()
+
+
+def test_the_command_shows_every_key_and_keeps_hydra_files_out_of_the_sweep(tmp_path, capsys):
+    assert command(tmp_path, "--cfg", "job") == 0
+    shown = capsys.readouterr().out
+    assert all(f"{key}:" in shown for key in AggregateConfig.__dataclass_fields__)
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = compose(CONFIG_NAME, overrides=["multirun_dir=m"], return_hydra_config=True)
+    assert cfg.hydra.run.dir.startswith("outputs/aggregate/")
+    assert cfg.metric == "train/mee_wplus" and cfg.out is None
+
+
+def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "unpred.experiments.aggregate", "multirun=m"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+        },
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "error: Could not override 'multirun': Key 'multirun' not in 'AggregateConfig'"
+    ]
+    assert not any(tmp_path.iterdir()), "nothing written into the current folder"

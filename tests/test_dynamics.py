@@ -9,7 +9,8 @@ from unpred.reward.dynamics import rollout
 
 
 def euler_loop(x0: torch.Tensor, actions: torch.Tensor, dt: float) -> torch.Tensor:
-    """SPEC 0 step by step: the independent reference for the cumulative-sum rollout."""
+    """docs/method/conventions.md step by step: the independent reference for the cumulative-sum
+    rollout."""
     state, out = x0.clone(), []
     for k in range(actions.shape[1]):
         v, omega = actions[:, k, 0], actions[:, k, 1]

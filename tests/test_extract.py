@@ -13,7 +13,8 @@ import pandas as pd
 import pytest
 import torch
 
-from unpred.data.extract import MIN_LINE_POINTS, build_scenarios
+from unpred.data.centrelines import MIN_LINE_POINTS
+from unpred.data.extract import build_scenarios
 from unpred.data.lane_changes import find_lane_changes
 from unpred.data.report import DataReport
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch

@@ -21,6 +21,7 @@ from unpred.reward.features import (
 )
 from unpred.reward.linear import LinearReward
 from unpred.utils.errors import ConfigError, DataError
+from unpred.utils.options import build
 
 # The hand-computed cases use c_p = c_f = 50 (the shrink c z^2 stays below the squared gaps).
 PAPER = FeatureConfig(form="paper", c_p=50.0, c_f=50.0)
@@ -259,9 +260,9 @@ def test_bad_config_is_a_config_error(kwargs):
 
 def test_config_round_trip_and_unknown_key():
     config = FeatureConfig(t_p=1.5, form="paper")
-    assert FeatureConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
-    with pytest.raises(ConfigError, match="t_q"):
-        FeatureConfig.from_dict({"t_q": 1.0})
+    assert build(FeatureConfig, json.loads(json.dumps(config.to_dict())), "features") == config
+    with pytest.raises(ConfigError, match="features.t_q"):
+        build(FeatureConfig, {"t_q": 1.0}, "features")
 
 
 @pytest.mark.parametrize("names", [("phi_x",), ("phi_d", "phi_d"), ()])
@@ -343,12 +344,10 @@ def test_linear_reward_theta_shape_must_match():
 
 def test_reward_and_feature_configs_compose():
     from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
 
     conf = Path(__file__).resolve().parents[1] / "conf"
     with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
         cfg = compose(overrides=["+reward=paper", "+features=default"])
     assert tuple(cfg.reward.models.baseline.features) == BASELINE_FEATURES
     assert tuple(cfg.reward.models.unpredictability.features) == FEATURE_NAMES
-    config = instantiate(cfg.features)
-    assert isinstance(config, FeatureConfig) and config == FeatureConfig()
+    assert build(FeatureConfig, cfg.features, "features") == FeatureConfig()

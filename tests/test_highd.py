@@ -14,7 +14,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from unpred.data.readers.highd import LOWER, UPPER, Carriageway, read_highd, resample_tracks
+from unpred.data.readers.highd import read_highd
+from unpred.data.readers.highd_carriageway import LOWER, UPPER, Carriageway
+from unpred.data.readers.resampling import resample_tracks
 from unpred.data.report import DataReport
 from unpred.data.tracks import TRACK_DTYPES
 from unpred.utils.errors import DataError

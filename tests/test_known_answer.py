@@ -1,18 +1,32 @@
-"""The package's self-check (SPEC 10, README "Known-answer worlds"): the whole pipeline on the
-known-answer world (``experiment=known_answer``) with the planted caution effect on and off,
-same seeds otherwise.
+"""The known-answer check's decision rule and command (docs/selfcheck.md).
 
-About 30 minutes per world on one core: marked slow (``pytest -m slow``), CI skips it.
+The check itself builds two whole known-answer worlds (about 30 minutes each on one core), so
+it is an experiment with its own commands (docs/selfcheck.md), not a test; these tests check
+its rule, its report and its command line on small metrics files.
 """
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
 
-from unpred.experiments.known_answer import check, main
-from unpred.jobs import evaluate_job, train_job
-from unpred.utils.cli import CONF_DIR, to_plain
+from unpred.experiments.known_answer import CONFIG_NAME, KnownAnswerConfig, check, main
+from unpred.utils.cli import CONF_DIR
+from unpred.utils.hydra_app import run_app
+
+REPO = Path(__file__).resolve().parent.parent
+QUIET = ("hydra/job_logging=none", "hydra/hydra_logging=none")
+"""Hydra leaves the test process's logging alone."""
+
+
+def command(tmp_path, *overrides: str) -> int:
+    """Exit status of ``python -m unpred.experiments.known_answer OVERRIDES``, run in-process
+    (Hydra's own files in tmp_path)."""
+    return run_app(main, [*overrides, f"hydra.run.dir={tmp_path / 'hydra'}", *QUIET])
 
 
 def write_metrics(
@@ -74,7 +88,8 @@ def test_check_reads_both_worlds_and_decides(tmp_path, on, off, passed):
     assert "| baseline - unpredictability, median, two-stage |" in text
     assert "| baseline - unpredictability, mean, two-stage |" in text
     assert "| labels - unpredictability, mean, weights fixed, Wilcoxon p |" in text
-    assert main([str(a), str(b), "--out", str(tmp_path / "r.md")]) == (0 if passed else 1)
+    status = command(tmp_path, f"effect_on={a}", f"effect_off={b}", f"out={tmp_path / 'r.md'}")
+    assert status == (0 if passed else 1)
     assert (tmp_path / "r.md").read_text() == text
 
 
@@ -106,84 +121,72 @@ def test_the_median_decides_unless_the_mean_is_asked_for(tmp_path):
     ok, text = check(a, b)
     assert ok is True and "the median two-stage interval" in text
     assert check(a, b, statistic="mean")[0] is False
-    assert main([str(a), str(b), "--statistic", "mean"]) == 1
+    assert command(tmp_path, f"effect_on={a}", f"effect_off={b}", "statistic=mean") == 1
 
 
 def test_a_world_without_the_two_stage_interval_is_bad_input(tmp_path, capsys):
     a = write_metrics(tmp_path / "on", (0.001, 0.004))
     b = write_metrics(tmp_path / "off", None, placebo=None)
-    assert main([str(a), str(b)]) == 2
+    assert command(tmp_path, f"effect_on={a}", f"effect_off={b}") == 2
     err = capsys.readouterr().err
     assert "two_stage.resamples" in err and "off/metrics.json" in err
     assert "median in two_stage.statistics" in err
     c = write_metrics(tmp_path / "off2", (0.001, 0.004), placebo=None)
-    assert main([str(a), str(c)]) == 2
+    assert command(tmp_path, f"effect_on={a}", f"effect_off={c}") == 2
     assert "[placebo_shuffled, unpredictability] in two_stage.comparisons" in (
         capsys.readouterr().err
     )
 
 
 def test_check_names_a_folder_without_metrics(tmp_path, capsys):
-    assert main([str(tmp_path / "nothing"), str(tmp_path)]) == 2
+    assert command(tmp_path, f"effect_on={tmp_path / 'nothing'}", f"effect_off={tmp_path}") == 2
     assert "metrics.json" in capsys.readouterr().err
 
 
-def run_world(root, effect: bool) -> dict[str, float]:
-    run_dir = root / f"effect{effect}"
-    overrides = [
-        "experiment=known_answer",
-        f"data.generator.planted_effect={str(effect).lower()}",
-        f"run_dir={run_dir}",
-        f"paths.data_dir={root / 'data'}",
-    ]
+def test_bad_keys_and_values_are_bad_input_naming_the_key(tmp_path, capsys):
+    a = write_metrics(tmp_path / "on", (0.001, 0.004))
+    folders = (f"effect_on={a}", f"effect_off={a}")
+    for overrides, named in (
+        ((*folders, "statistc=mean"), "'statistc'"),  # typo: fails at composition
+        ((*folders, "+statistc=mean"), "statistc"),  # even when appended
+        ((*folders, "statistic=mode"), "statistic: 'mode'"),
+        ((f"effect_on={a}",), "effect_off"),  # left ???
+    ):
+        assert command(tmp_path, *overrides) == 2, overrides
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0], (overrides, err)
+
+
+def test_the_command_shows_every_key_and_keeps_hydra_files_out_of_the_current_folder(
+    tmp_path, capsys
+):
+    assert command(tmp_path, "--cfg", "job") == 0
+    shown = capsys.readouterr().out
+    assert all(f"{key}:" in shown for key in KnownAnswerConfig.__dataclass_fields__)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        train_job(to_plain(compose("train", overrides=overrides)))
-        eval_cfg = compose(
-            "evaluate",
-            overrides=[
-                f"run_dir={run_dir}",
-                "figures.scenarios=0",
-                "figures.animate=false",
-                "zigzag.enabled=false",
-                "two_stage.comparisons=[[baseline,unpredictability],"
-                "[placebo_shuffled,unpredictability]]",
-            ],
-        )
-    return evaluate_job(to_plain(eval_cfg))
+        cfg = compose(CONFIG_NAME, return_hydra_config=True)
+    assert cfg.hydra.run.dir.startswith("outputs/known_answer/")
+    assert cfg.hydra.job.name == "known_answer"
 
 
-@pytest.fixture(scope="module")
-def worlds(tmp_path_factory):
-    root = tmp_path_factory.mktemp("known_answer")
-    return {effect: run_world(root, effect) for effect in (True, False)}
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(
-    reason="the pipeline does not find the planted effect, even with the generator's labels "
-    "as z (README, 'Known-answer worlds'); strict, so that a pass is noticed and documented",
-    strict=True,
-)
-def test_the_planted_effect_is_found_with_it(worlds):
-    for reference in ("baseline", "placebo_shuffled"):
-        stem = f"test/two_stage_median/{reference}_vs_unpredictability"
-        assert worlds[True][f"{stem}/ci_low"] > 0, f"with the effect it beats {reference}"
-
-
-@pytest.mark.slow
-def test_without_the_effect_no_improvement_is_claimed(worlds):
-    stem = "test/two_stage_median/placebo_shuffled_vs_unpredictability"
-    off = worlds[False]
-    assert off[f"{stem}/ci_low"] <= 0, "without the effect z's reward does not beat the placebo"
-
-
-@pytest.mark.slow
-def test_both_worlds_are_evaluated_with_every_control(worlds):
-    for metrics in worlds.values():
-        for control in ("placebo_shuffled", "labels"):
-            key = f"test/{control}_vs_unpredictability/diff"
-            assert metrics[f"{key}_ci_low"] <= metrics[f"{key}_mean"] <= metrics[f"{key}_ci_high"]
-        assert metrics["test/trajectories"] >= 80
+def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "unpred.experiments.known_answer", "effect_on=a", "efect_off=b"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={
+            **os.environ,
+            "OMP_NUM_THREADS": "1",
+            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
+        },
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "error: Could not override 'efect_off': Key 'efect_off' not in 'KnownAnswerConfig'"
+    ]
+    assert not any(tmp_path.iterdir()), "nothing written into the current folder"
 
 
 def test_involved_lane_changes_match_the_ground_truth_nearest_in_frame(tmp_path):

@@ -107,7 +107,8 @@ def function_imports(paths: list[Path]) -> list[str]:
             if not isinstance(func, ast.FunctionDef | ast.AsyncFunctionDef):
                 continue
             for node, module, _ in _imports(func):
-                problems.append(f"{_module_name(path)}:{node.lineno} imports {module} in a function")
+                where = f"{_module_name(path)}:{node.lineno}"
+                problems.append(f"{where} imports {module} in a function")
     return problems
 
 

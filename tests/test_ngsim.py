@@ -3,7 +3,10 @@ hand-counted lane changes on real US-101 data, and one case per kind of bad inpu
 
 from __future__ import annotations
 
+import gzip
 import logging
+import shutil
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -11,12 +14,18 @@ import pandas as pd
 import pytest
 
 from unpred.data.lanes import check_boundaries, infer_lanes
+from unpred.data.readers import read_dataset
 from unpred.data.readers.ngsim import read_ngsim
 from unpred.data.report import DataReport
 from unpred.data.tracks import FEET, TRACK_COLUMNS, TRACK_DTYPES
 from unpred.utils.errors import ConfigError, DataError
 
 US101_EDGES_FT = [0, 12, 24, 36, 48, 60, 72]
+US101_PERIODS = {"t0": ("07:50", "08:05"), "t1": ("08:05", "08:20"), "t2": ("08:20", "08:35")}
+"""The periods of conf/data/ngsim_us101.yaml: local clock times, America/Los_Angeles."""
+PDT_0750_MS = 1118847000000
+"""Global_Time of 2005-06-15 07:50:00 PDT (14:50:00 UTC)."""
+MINUTE_MS = 60_000
 
 
 @pytest.fixture
@@ -471,3 +480,280 @@ def test_saved_index_and_trailing_delimiters(tmp_path: Path):
     tracks, _ = read(path)
     assert_row(tracks, 4, 11, x=18.0 * FEET, y=(104.0 - 7.5) * FEET, lane=2)
     assert_row(tracks, 8, 10, x=30.0 * FEET, y=(90.0 - 7.5) * FEET, lane=3)
+
+
+def test_lane_boundaries_in_metres_are_refused():
+    with pytest.raises(ConfigError, match=r"make lanes 1\.12 m wide .*are they in feet"):
+        check_boundaries([0, 3.66, 7.32, 10.98])
+
+
+# --- periods: the time window of any file with Global_Time ------------------------------
+
+
+def us101_config(root: Path, periods: dict[str, dict]) -> dict:
+    """A data config like conf/data/ngsim_us101.yaml over ``root``."""
+    return {
+        "name": "us101",
+        "reader": "ngsim",
+        "root": str(root),
+        "periods": periods,
+        "timezone": "America/Los_Angeles",
+        "lane_boundaries_ft": US101_EDGES_FT,
+    }
+
+
+def write_morning(slice_path: Path, dst: Path) -> Path:
+    """The real slice (07:50:21-08:02:57) three times, 0, 15 and 30 minutes later, with
+    Vehicle_IDs + 0, 10000, 20000: one named-column file of a whole morning, no Location."""
+    rows = pd.read_csv(slice_path)
+    copies = [
+        rows.assign(
+            Vehicle_ID=rows["Vehicle_ID"] + 10000 * k,
+            Global_Time=rows["Global_Time"] + 15 * MINUTE_MS * k,
+        )
+        for k in range(3)
+    ]
+    pd.concat(copies).to_csv(dst, index=False)
+    return dst
+
+
+def test_time_window_applies_to_a_file_without_location(ngsim_dir: Path):
+    path = ngsim_dir / "us101_0750_slice.csv"
+    tracks, report = read(path, lane_boundaries_ft=US101_EDGES_FT, start="07:55", end="08:00")
+    rows = pd.read_csv(path)
+    time = rows["Global_Time"]
+    inside = rows[(time >= PDT_0750_MS + 5 * MINUTE_MS) & (time < PDT_0750_MS + 10 * MINUTE_MS)]
+    assert len(tracks) == len(inside) > 0
+    assert sorted(tracks["vehicle_id"].unique()) == sorted(inside["Vehicle_ID"].unique())
+    assert report.get("read", "rows_outside_time_window") == len(rows) - len(inside)
+    # Frames count from the earliest Global_Time inside the window.
+    first = inside.loc[inside["Global_Time"].idxmin()]
+    assert row(tracks, int(first["Vehicle_ID"]), 0)["x"] == pytest.approx(first["Local_X"] * FEET)
+
+
+def test_periods_of_one_file_each_keep_their_own_rows(ngsim_dir: Path, tmp_path: Path):
+    write_morning(ngsim_dir / "us101_0750_slice.csv", tmp_path / "morning.csv")
+    periods = {
+        p: {"file": "morning.csv", "location": "us-101", "start": s, "end": e}
+        for p, (s, e) in US101_PERIODS.items()
+    }
+    tracks = read_dataset(us101_config(tmp_path, periods), DataReport())
+    alone, _ = read(ngsim_dir / "us101_0750_slice.csv", lane_boundaries_ft=US101_EDGES_FT)
+    # 16 vehicles per period, 48 in all (not 48 in every period, each lane change three times).
+    assert tracks.groupby("period")["vehicle_id"].nunique().to_dict() == {
+        "t0": 16,
+        "t1": 16,
+        "t2": 16,
+    }
+    for k, period in enumerate(US101_PERIODS):
+        got = tracks[tracks["period"] == period].reset_index(drop=True)
+        expected = alone.assign(vehicle_id=alone["vehicle_id"] + 10000 * k)
+        pd.testing.assert_frame_equal(got.drop(columns="period"), expected.drop(columns="period"))
+
+
+def test_periods_holding_the_same_rows_are_refused(ngsim_dir: Path, tmp_path: Path):
+    path = write_morning(ngsim_dir / "us101_0750_slice.csv", tmp_path / "morning.csv")
+    periods = {
+        "t0": {"file": "morning.csv", "start": "07:50", "end": "08:10"},
+        "t1": {"file": "morning.csv", "start": "08:05", "end": "08:20"},
+    }
+    with pytest.raises(DataError, match=r"periods 't0' and 't1' both hold \d+ rows") as info:
+        read_dataset(us101_config(tmp_path, periods), DataReport())
+    assert info.value.file == str(path)
+    assert "08:05:21.2 America/Los_Angeles" in str(info.value)  # the first row of copy 2
+    no_windows = {"t0": {"file": "morning.csv"}, "t1": {"file": "morning.csv"}}
+    with pytest.raises(DataError, match="periods 't0' and 't1' both hold 7152 rows"):
+        read_dataset(us101_config(tmp_path, no_windows), DataReport())
+
+
+def test_time_window_without_rows_says_where_the_file_is(ngsim_dir: Path):
+    path = ngsim_dir / "us101_0750_slice.csv"
+    assert_data_error(
+        path,
+        r"no data rows in the time window 09:00:00-09:15:00 \(America/Los_Angeles\); "
+        r"Global_Time runs from 2005-06-15 07:50:21\.2 to 2005-06-15 08:02:57\.7",
+        row=None,
+        column=None,
+        lane_boundaries_ft=US101_EDGES_FT,
+        start="09:00",
+        end="09:15",
+    )
+
+
+def test_time_window_of_a_file_without_global_time_warns(ngsim_dir: Path, caplog):
+    with caplog.at_level(logging.WARNING, logger="unpred.data.readers.ngsim"):
+        tracks, report = read(ngsim_dir / "subset_odd_case.csv", start="07:50", end="08:05")
+    assert "has no Global_Time: start/end 07:50:00-08:05:00" in caplog.text
+    assert len(tracks) == 7 and report.get("read", "rows_outside_time_window") == 0
+
+
+def test_reading_a_dataset_shows_a_progress_bar(ngsim_dir: Path, tmp_path: Path, capsys):
+    shutil.copy(ngsim_dir / "us101_0750_slice.csv", tmp_path / "slice.csv")
+    read_dataset(us101_config(tmp_path, {"t0": {"file": "slice.csv"}}), DataReport())
+    captured = capsys.readouterr()
+    assert "reading us101:" in captured.err and "period/s" in captured.err
+    assert captured.out == ""
+
+
+def test_unknown_period_key_is_refused(tmp_path: Path):
+    config = us101_config(tmp_path, {"t0": {"file": "a.csv", "stat": "07:50"}})
+    with pytest.raises(ConfigError, match=r"data\.periods\.t0\.stat: unknown key"):
+        read_dataset(config, DataReport())
+
+
+# --- unit plausibility on small real samples ---------------------------------------------
+
+
+def test_real_first_1000_rows_read(ngsim_dir: Path, tmp_path: Path):
+    # 7 vehicles in lanes 1, 3 and 5 only: lanes 2 and 4 are empty in this sample.
+    path = ngsim_dir / "us101_0750_first1000.csv"
+    tracks, _ = read(path, lane_boundaries_ft=US101_EDGES_FT)
+    assert len(tracks) == 1000 and tracks["vehicle_id"].nunique() == 7
+    assert sorted(tracks["lane"].unique()) == [1, 3, 5]
+    # The same rows with those lanes as a Lane_ID column: the spacing comes from the data.
+    rows = pd.read_csv(path)
+    rows["Lane_ID"] = infer_lanes(rows["Local_X"].to_numpy(), US101_EDGES_FT)
+    rows.to_csv(tmp_path / "with_lanes.csv", index=False)
+    with_lanes, _ = read(tmp_path / "with_lanes.csv")
+    pd.testing.assert_frame_equal(with_lanes, tracks)
+
+
+def test_real_rows_in_metres_are_refused_with_the_figure(ngsim_dir: Path, tmp_path: Path):
+    rows = pd.read_csv(ngsim_dir / "us101_0750_first1000.csv")
+    rows["Lane_ID"] = infer_lanes(rows["Local_X"].to_numpy(), US101_EDGES_FT)
+    rows[["Local_X", "Local_Y"]] = (rows[["Local_X", "Local_Y"]] * FEET).round(3)
+    rows.to_csv(tmp_path / "metres.csv", index=False)
+    # Lane centres 3.51 m apart in feet are 3.51 * 0.3048 = 1.07 m when metres are read as feet.
+    assert_data_error(
+        tmp_path / "metres.csv",
+        r"lanes are 1\.07 m apart after reading as feet .*are the values in feet",
+        row=None,
+        column="x",
+    )
+
+
+# --- compressed downloads ------------------------------------------------------------------
+
+
+def gzip_copy(src: Path, dst: Path) -> Path:
+    with src.open("rb") as f_in, gzip.open(dst, "wb") as f_out:
+        shutil.copyfileobj(f_in, f_out)
+    return dst
+
+
+def zip_copy(dst: Path, members: dict[str, Path | str]) -> Path:
+    with zipfile.ZipFile(dst, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for name, content in members.items():
+            if isinstance(content, Path):
+                archive.write(content, name)
+            else:
+                archive.writestr(name, content)
+    return dst
+
+
+@pytest.mark.parametrize(
+    "kind",
+    ["gz", "txt.gz", "zip_one", "zip_named_like_archive", "zip_member_key", "zip_member_name"],
+)
+def test_compressed_downloads_read_like_the_plain_file(ngsim_dir: Path, tmp_path: Path, kind):
+    plain = ngsim_dir / "original_18col.txt"
+    docs = "NGSIM US-101 data analysis summary\n"
+    member = None
+    if kind == "gz":
+        path = gzip_copy(plain, tmp_path / "trajectories-0750am-0805am.gz")
+    elif kind == "txt.gz":
+        path = gzip_copy(plain, tmp_path / "trajectories-0750am-0805am.txt.gz")
+    elif kind == "zip_one":
+        path = zip_copy(tmp_path / "us101.zip", {"data/trajectories.txt": plain, "README": docs})
+    elif kind == "zip_named_like_archive":
+        path = zip_copy(
+            tmp_path / "trajectories-0750am-0805am.zip",
+            {
+                "trajectories-0750am-0805am.txt": plain,
+                "trajectories-0805am-0820am.txt": "1 2 3\n",
+                "summary.csv": docs,
+            },
+        )
+    else:
+        member = (
+            "us-101/0750am-0805am/trajectories-0750am-0805am.txt"
+            if kind == "zip_member_key"
+            else "trajectories-0750am-0805am.txt"
+        )
+        path = zip_copy(
+            tmp_path / "US-101-LosAngeles-CA.zip",
+            {
+                "us-101/0750am-0805am/trajectories-0750am-0805am.txt": plain,
+                "us-101/0805am-0820am/trajectories-0805am-0820am.txt": "1 2 3\n",
+            },
+        )
+    tracks, _ = read(path, member=member)
+    expected, _ = read(plain)
+    pd.testing.assert_frame_equal(tracks, expected)
+
+
+def test_zip_with_several_trajectory_files_lists_them(tmp_path: Path):
+    path = zip_copy(tmp_path / "US-101.zip", {"a/t0.txt": "1\n", "a/t1.txt": "2\n"})
+    assert_data_error(
+        path, r"2 trajectory files \['a/t0.txt', 'a/t1.txt'\].*`member`", row=None, column=None
+    )
+    assert_data_error(
+        path,
+        r"member 't2.txt'.*no file.*\['a/t0.txt', 'a/t1.txt'\]",
+        row=None,
+        column=None,
+        member="t2.txt",
+    )
+    images = zip_copy(tmp_path / "aerial.zip", {f"img/{k:02d}.jpg": "x" for k in range(25)})
+    assert_data_error(
+        images,
+        r"no .txt or .csv file; it holds \[.*'img/19.jpg'\] and 5 more",
+        row=None,
+        column=None,
+    )
+    empty = zip_copy(tmp_path / "docs.zip", {"README.pdf": "x"})
+    assert_data_error(
+        empty, r"no .txt or .csv file; it holds \['README.pdf'\]", row=None, column=None
+    )
+
+
+def test_bad_input_in_a_zip_names_the_member_and_line(ngsim_dir: Path, tmp_path: Path):
+    lines = (ngsim_dir / "original_18col.txt").read_text().splitlines()
+    lines[2] = replace_field(lines[2], 4, "16.4x6", None)
+    path = zip_copy(tmp_path / "us101.zip", {"trajectories.txt": "\n".join(lines) + "\n"})
+    with pytest.raises(DataError, match="non-numeric value '16.4x6'") as info:
+        read(path)
+    assert info.value.file == f"{path}/trajectories.txt"
+    assert (info.value.row, info.value.column) == (3, "Local_X")
+
+
+def test_damaged_or_misnamed_archives(ngsim_dir: Path, tmp_path: Path):
+    not_gzip = tmp_path / "trajectories.txt.gz"
+    shutil.copy(ngsim_dir / "original_18col.txt", not_gzip)
+    assert_data_error(not_gzip, "cannot read the compressed file", row=None, column=None)
+    truncated = tmp_path / "cut.txt.gz"
+    truncated.write_bytes(
+        gzip_copy(ngsim_dir / "original_18col.txt", tmp_path / "g.gz").read_bytes()[:200]
+    )
+    assert_data_error(truncated, "cannot read the compressed file", row=None, column=None)
+    not_zip = tmp_path / "us101.zip"
+    shutil.copy(ngsim_dir / "original_18col.txt", not_zip)
+    assert_data_error(not_zip, "not a readable zip archive", row=None, column=None)
+    with pytest.raises(ConfigError, match="member='x.txt' picks a file inside a .zip"):
+        read(ngsim_dir / "original_18col.txt", member="x.txt")
+
+
+def test_a_zipped_download_through_the_data_config(ngsim_dir: Path, tmp_path: Path):
+    zip_copy(
+        tmp_path / "us101.zip",
+        {
+            "us-101/morning.csv": write_morning(
+                ngsim_dir / "us101_0750_slice.csv", tmp_path / "morning.csv"
+            )
+        },
+    )
+    periods = {
+        p: {"file": "us101.zip", "start": s, "end": e} for p, (s, e) in US101_PERIODS.items()
+    }
+    tracks = read_dataset(us101_config(tmp_path, periods), DataReport())
+    assert tracks.groupby("period")["vehicle_id"].nunique().tolist() == [16, 16, 16]

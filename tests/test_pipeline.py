@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 from hydra import compose, initialize_config_dir
 
 from unpred.jobs import evaluate_job, train_job
@@ -146,6 +147,7 @@ def test_evaluate_on_another_dataset_with_the_runs_rewards(trained):
     assert (data_dir / "synthetic" / "seed1_effectTrue" / "trajectories-t0.txt").is_file()
 
 
+@pytest.mark.slow
 def test_well_specified_check_on_the_runs_own_predictor_z(trained):
     # The whole pipeline but the drivers: draws around the plans of a z-aware reward on the
     # predictor's z. On the tiny world only the mechanics are checked (both statistics, the
@@ -183,6 +185,7 @@ def test_rerun_reuses_every_stage(trained):
         assert actions[f"irl/{model}"] == "reused" and actions[f"plans/{model}/train"] == "reused"
 
 
+@pytest.mark.slow
 def test_changed_feature_setting_recomputes_only_irl_and_plans(trained):
     run_dir, data_dir, _ = trained
     cache.STAGE_LOG.clear()
@@ -209,6 +212,7 @@ def run_script(script: str, *args: str, **kwargs) -> subprocess.CompletedProcess
     )
 
 
+@pytest.mark.slow
 def test_killed_run_finishes_when_rerun(trained, tmp_path):
     _, data_dir, _ = trained
     run_dir = tmp_path / "killed"
@@ -245,7 +249,7 @@ def test_bad_command_lines_exit_with_clear_messages(trained, tmp_path):
     )
     assert missing.returncode == 2 and "no such folder" in missing.stderr
     assert "Traceback" not in missing.stderr
-    checkpoint = next((run_dir / "predictor" / "checkpoints").glob("best-*.ckpt"))
+    checkpoint = run_dir / "predictor" / "checkpoints" / "best.ckpt"
     other_grid = run_script(
         "train.py",
         "experiment=tiny",
@@ -262,7 +266,7 @@ def test_bad_command_lines_exit_with_clear_messages(trained, tmp_path):
 def run_two_job_sweep(trained, sweep_dir: Path, launcher: list[str], swept: str) -> None:
     """A 2-job multirun of the tiny world reusing the trained predictor; both jobs finish."""
     run_dir, data_dir, _ = trained
-    checkpoint = next((run_dir / "predictor" / "checkpoints").glob("best-*.ckpt"))
+    checkpoint = run_dir / "predictor" / "checkpoints" / "best.ckpt"
     result = run_script(
         "train.py",
         "-m",
@@ -278,12 +282,13 @@ def run_two_job_sweep(trained, sweep_dir: Path, launcher: list[str], swept: str)
         assert json.loads((sweep_dir / job / "metrics.json").read_text())["train/mee_wplus"] > 0
 
 
+@pytest.mark.slow
 def test_joblib_multirun_and_aggregation(trained, tmp_path):
     sweep_dir = tmp_path / "sweep"
     launcher = ["hydra/launcher=joblib", "hydra.launcher.n_jobs=2"]
     run_two_job_sweep(trained, sweep_dir, launcher, "features.t_p=0.8,1.2")
     aggregated = subprocess.run(
-        [sys.executable, "-m", "unpred.experiments.aggregate", str(sweep_dir)],
+        [sys.executable, "-m", "unpred.experiments.aggregate", f"multirun_dir={sweep_dir}"],
         cwd=REPO,
         capture_output=True,
         text=True,
@@ -294,6 +299,34 @@ def test_joblib_multirun_and_aggregation(trained, tmp_path):
     assert best["metric"] == "train/mee_wplus" and any(
         "features.t_p" in o for o in best["overrides"]
     )
+
+
+@pytest.mark.slow
+def test_optuna_search_runs_a_trial_and_minimises_the_objective(trained, tmp_path):
+    run_dir, data_dir, _ = trained
+    sweep_dir = tmp_path / "optuna"
+    result = run_script(
+        "train.py",
+        "hparams_search=optuna",
+        "hydra.sweeper.n_trials=1",
+        f"hydra.sweep.dir={sweep_dir}",
+        "experiment=tiny",
+        f"paths.data_dir={data_dir}",
+        f"predictor.checkpoint={run_dir / 'predictor' / 'checkpoints' / 'best.ckpt'}",
+        "irl_bootstrap.resamples=0",
+    )
+    assert result.returncode == 0, result.stderr[-3000:]
+    best = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
+    assert set(best["best_params"]) == {
+        "features.t_p",
+        "features.t_f",
+        "features.c",
+        "features.c_p",
+        "features.c_f",
+        "preprocess.smoothing_s",
+    }
+    trial = json.loads((sweep_dir / "0" / "metrics.json").read_text())
+    assert best["best_value"] == pytest.approx(trial["train/mee_wplus"])
 
 
 @pytest.mark.slow

@@ -164,11 +164,12 @@ def test_float32_scene_is_planned_in_float64(scene, reward, planned):
 def test_config_file_gives_the_defaults():
     from pathlib import Path
 
-    from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
+    from unpred.utils.options import build
+
     path = Path(__file__).parents[1] / "conf" / "planner" / "lbfgs.yaml"
-    assert instantiate(OmegaConf.load(path)) == PlannerConfig()
+    assert build(PlannerConfig, OmegaConf.load(path), "planner") == PlannerConfig()
 
 
 def test_per_scenario_weights_plan_like_separate_rewards(scene, reward, planned):

@@ -16,6 +16,7 @@ from unpred.predictor.accuracy import (
 )
 from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 TINY = CSLSTMConfig(
     input_embedding=8, encoder_size=16, dyn_embedding=8, soc_conv=8, conv_3x1=4, decoder_size=16
@@ -172,9 +173,9 @@ def test_horizon_metrics_known_answer():
 
 def test_bad_model_config_is_a_config_error():
     with pytest.raises(ConfigError, match="grid_lanes=5"):
-        CSLSTMConfig.from_dict({"grid_lanes": 5})
-    with pytest.raises(ConfigError, match="unknown key"):
-        CSLSTMConfig.from_dict({"hidden": 3})
+        build(CSLSTMConfig, {"grid_lanes": 5}, "predictor.model")
+    with pytest.raises(ConfigError, match="predictor.model.hidden"):
+        build(CSLSTMConfig, {"hidden": 3}, "predictor.model")
 
 
 def test_sparse_context_equals_the_dense_one():

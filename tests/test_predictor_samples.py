@@ -15,6 +15,7 @@ from unpred.predictor.samples import (
     TrackIndex,
 )
 from unpred.utils.errors import ConfigError, DataError
+from unpred.utils.options import build
 
 
 @pytest.fixture(scope="module")
@@ -208,11 +209,11 @@ def test_bad_tracks_are_data_errors(world):
 
 def test_bad_sampling_is_a_config_error():
     with pytest.raises(ConfigError, match="history_reference='ego'"):
-        SamplingConfig.from_dict({"history_reference": "ego"})
+        build(SamplingConfig, {"history_reference": "ego"}, "predictor.sampling")
     with pytest.raises(ConfigError, match="rate_hz=3"):
-        SamplingConfig.from_dict({"rate_hz": 3.0})
-    with pytest.raises(ConfigError, match="unknown key"):
-        SamplingConfig.from_dict({"grid": 13})
+        build(SamplingConfig, {"rate_hz": 3.0}, "predictor.sampling")
+    with pytest.raises(ConfigError, match="predictor.sampling.grid"):
+        build(SamplingConfig, {"grid": 13}, "predictor.sampling")
 
 
 def test_empty_world_has_no_training_samples():

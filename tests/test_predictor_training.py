@@ -1,7 +1,9 @@
 """Training stage on the tiny world: artefacts, checkpoint round trip, reuse, resume, refusal."""
 
 import json
+import pickle
 import shutil
+from dataclasses import replace
 
 import lightning.pytorch as pl
 import numpy as np
@@ -11,10 +13,16 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from tiny_world import make_tiny_world, tiny_config
 
 from unpred.predictor.checkpoint import load_predictor
-from unpred.predictor.datamodule import DataConfig, PredictorDataModule
+from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
 from unpred.predictor.lit import LitPredictor
 from unpred.predictor.samples import SamplingConfig
-from unpred.predictor.training import MARKER, STAGE_DIR, train_or_load_predictor
+from unpred.predictor.training import (
+    MARKER,
+    STAGE_DIR,
+    PredictorSetup,
+    predictor_fingerprint,
+    train_or_load_predictor,
+)
 from unpred.utils.errors import ConfigError
 
 
@@ -41,8 +49,9 @@ def _no_training(monkeypatch):
 def test_training_writes_checkpoints_evaluation_and_tensorboard(trained):
     run_dir, path = trained
     out = run_dir / STAGE_DIR
-    assert path.is_file() and path.parent == out / "checkpoints" and path.name.startswith("best")
+    assert path.is_file() and path == out / "checkpoints" / "best.ckpt"
     assert (out / "checkpoints" / "last.ckpt").is_file()
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["best.ckpt", "last.ckpt"]
     metrics = json.loads((out / "evaluation.json").read_text())
     for h in range(1, 6):
         assert np.isfinite(metrics[f"rmse_{h}s"]) and np.isfinite(metrics[f"cv_rmse_{h}s"])
@@ -127,6 +136,47 @@ def test_incompatible_checkpoint_is_refused(trained, world, tmp_path, key, value
 def test_missing_checkpoint_is_a_config_error(world, tmp_path):
     with pytest.raises(ConfigError, match="no such file"):
         train_or_load_predictor(tiny_config(checkpoint="nope.ckpt"), world.tracks, tmp_path)
+
+
+@pytest.mark.parametrize("kind", ["text", "pickle"])
+def test_a_file_that_is_not_a_checkpoint_is_a_one_line_config_error(world, tmp_path, kind):
+    path = tmp_path / "model.ckpt"
+    if kind == "text":
+        path.write_text("not a checkpoint\n")
+    else:
+        path.write_bytes(pickle.dumps({"state_dict": {}, "epoch": 3}))
+    with pytest.raises(ConfigError) as info:
+        train_or_load_predictor(tiny_config(checkpoint=str(path)), world.tracks, tmp_path)
+    message = str(info.value)
+    assert str(path) in message and "not a predictor checkpoint" in message
+    assert "\n" not in message and "weights_only" not in message
+
+
+def test_fingerprint_covers_the_split_and_the_trainer_but_not_the_display(world):
+    base = PredictorSetup.from_config(tiny_config())
+    wanted = predictor_fingerprint(base, world.tracks)
+    changed = {
+        "split": replace(base, split=VehicleSplit(train=0.6, val=0.8)),
+        "precision": replace(base, trainer=replace(base.trainer, precision="64-true")),
+        "devices": replace(base, trainer=replace(base.trainer, devices=2)),
+    }
+    for name, setup in changed.items():
+        assert predictor_fingerprint(setup, world.tracks) != wanted, name
+    quiet = replace(base.trainer, enable_progress_bar=True, log_every_n_steps=50)
+    assert predictor_fingerprint(replace(base, trainer=quiet), world.tracks) == wanted
+
+
+def test_a_changed_split_trains_again(trained, world, monkeypatch):
+    # The vehicles past the old train fraction are test vehicles now: the old predictor learnt
+    # from some of them, so it is not reused.
+    run_dir, path = trained
+    _no_training(monkeypatch)
+    cfg = tiny_config()
+    cfg["preprocess"] = {"split": {"train": 0.5, "val": 0.8}}
+    with pytest.raises(AssertionError, match="training ran"):
+        train_or_load_predictor(cfg, world.tracks, run_dir)
+    cfg["preprocess"] = {"split": {"train": 0.7, "val": 0.8}}
+    assert train_or_load_predictor(cfg, world.tracks, run_dir) == path
 
 
 def test_resume_continues_from_the_last_epoch(trained, world, tmp_path, monkeypatch):

@@ -18,7 +18,7 @@ from unpred.utils.errors import ConfigError, DataError
 
 
 def ema_by_definition(values: np.ndarray, width: float) -> np.ndarray:
-    """SPEC 2.2 written out as a double loop."""
+    """docs/method/data.md#smoothing-and-derivatives written out as a double loop."""
     n = len(values)
     out = np.empty(n)
     for i in range(n):

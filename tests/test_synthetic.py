@@ -9,6 +9,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -17,10 +20,13 @@ import pytest
 
 from unpred.data.report import DataReport
 from unpred.data.synthetic import SyntheticConfig, generate_world, world_is_current
+from unpred.data.synthetic.__main__ import SyntheticWorldConfig
 from unpred.data.synthetic.__main__ import main as cli_main
 from unpred.data.synthetic.ngsim_writer import NGSIM_COLUMNS, fixed_width_table
 from unpred.data.tracks import FEET
 from unpred.utils.errors import ConfigError
+from unpred.utils.hydra_app import run_app
+from unpred.utils.options import build
 
 LANE_FT = 3.7 / FEET
 SHORT = {"duration_s": 40.0, "preroll_s": 30.0}
@@ -28,7 +34,7 @@ SHORT = {"duration_s": 40.0, "preroll_s": 30.0}
 
 
 def short_config(**overrides) -> SyntheticConfig:
-    return SyntheticConfig.from_dict({**SHORT, **overrides})
+    return build(SyntheticConfig, {**SHORT, **overrides}, "data.generator")
 
 
 def read_txt(path: Path) -> pd.DataFrame:
@@ -71,18 +77,21 @@ def usable_lane_changes(df: pd.DataFrame, hold: int = 10, before: int = 20, afte
 
 def test_config_round_trip_and_unknown_keys():
     config = short_config(seed=7, planted_effect=False)
-    assert SyntheticConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    stored = json.loads(json.dumps(config.to_dict()))
+    assert build(SyntheticConfig, stored, "data.generator") == config
     assert config.seed == 7 and config.duration_s == 40.0
-    with pytest.raises(ConfigError, match="durration_s"):
-        SyntheticConfig.from_dict({"durration_s": 10})
-    with pytest.raises(ConfigError, match="planted_effect"):
-        SyntheticConfig.from_dict({"planted_effect": "yes"})
+    with pytest.raises(ConfigError, match="data.generator.durration_s"):
+        build(SyntheticConfig, {"durration_s": 10}, "data.generator")
+    with pytest.raises(ConfigError, match="data.generator.planted_effect"):
+        build(SyntheticConfig, {"planted_effect": "sometimes"}, "data.generator")
     with pytest.raises(ConfigError, match="duration_s"):
-        SyntheticConfig.from_dict({"duration_s": -1})
+        build(SyntheticConfig, {"duration_s": -1}, "data.generator")
+    with pytest.raises(ConfigError, match="duration_s must be finite"):
+        build(SyntheticConfig, {"duration_s": float("inf")}, "data.generator")
     with pytest.raises(ConfigError, match="weave_amplitude_max_m"):
-        SyntheticConfig.from_dict({"weave_amplitude_max_m": 2.0})
-    with pytest.raises(ConfigError, match="unknown key"):
-        SyntheticConfig.from_dict({"periods": {"t0": {"inflow": 10}}})
+        build(SyntheticConfig, {"weave_amplitude_max_m": 2.0}, "data.generator")
+    with pytest.raises(ConfigError, match="data.generator.periods.t0.inflow"):
+        build(SyntheticConfig, {"periods": {"t0": {"inflow": 10}}}, "data.generator")
     with pytest.raises(ConfigError, match="unknown period"):
         generate_world("/nonexistent-never-written", config, periods=("t9",))
 
@@ -93,7 +102,8 @@ def test_config_from_the_hydra_section():
     yaml = Path(__file__).parents[1] / "conf" / "data" / "synthetic.yaml"
     section = OmegaConf.load(yaml)
     section = OmegaConf.merge({"seed": 3}, {"data": section})
-    config = SyntheticConfig.from_dict(section.data.generator)
+    generator = OmegaConf.to_container(section.data.generator, resolve=True)
+    config = build(SyntheticConfig, generator, "data.generator")
     assert config.seed == 3 and config.planted_effect is True
 
 
@@ -143,7 +153,7 @@ def test_manifest_vouches_for_the_files(tmp_path):
         "lane_changes-t0.csv",
         "trajectories-t0.txt",
     ]
-    assert SyntheticConfig.from_dict(manifest["config"]) == config
+    assert build(SyntheticConfig, manifest["config"], "data.generator") == config
     assert world_is_current(tmp_path, config, ("t0",))
     assert not world_is_current(tmp_path, dataclasses.replace(config, seed=5), ("t0",))
     assert not world_is_current(tmp_path, config, ("t0", "t1"))
@@ -405,19 +415,67 @@ def test_the_shrunk_gap_form_of_the_effect_keeps_lane_changers_further_back(tmp_
 # --- CLI and reader -------------------------------------------------------------------------
 
 
+def cli(*overrides: str) -> int:
+    """Exit status of ``python -m unpred.data.synthetic OVERRIDES``, run in-process (Hydra
+    leaves the test process's logging alone)."""
+    return run_app(cli_main, [*overrides, "hydra/job_logging=none", "hydra/hydra_logging=none"])
+
+
 def test_cli_writes_a_world(tmp_path):
-    rc = cli_main(["--out", str(tmp_path), "--seed", "4", "--duration-s", "5", "--periods", "t2"])
+    rc = cli(f"out={tmp_path}", "seed=4", "duration_s=5", "periods=[t2]")
     assert rc == 0
     manifest = json.loads((tmp_path / "manifest.json").read_text())
     assert manifest["config"]["seed"] == 4 and manifest["config"]["duration_s"] == 5.0
     assert manifest["config"]["planted_effect"] is True
-    assert cli_main(["--out", str(tmp_path / "x"), "--duration-s", "-3"]) == 2
-    args = ["--out", str(tmp_path / "y"), "--duration-s", "2", "--periods", "t0"]
-    assert cli_main([*args, "--no-planted-effect"]) == 0
+    assert manifest["periods"] == ["t2"]
+    assert (tmp_path / ".hydra" / "overrides.yaml").is_file()  # Hydra's files beside the world
+    assert cli(f"out={tmp_path / 'x'}", "duration_s=-3") == 2
+    args = [f"out={tmp_path / 'y'}", "duration_s=2", "periods=[t0]"]
+    assert cli(*args, "planted_effect=false") == 0
     assert (
         json.loads((tmp_path / "y" / "manifest.json").read_text())["config"]["planted_effect"]
         is False
     )
+
+
+def test_cli_bad_keys_are_bad_input_naming_the_key(tmp_path, capsys):
+    out = f"out={tmp_path / 'world'}"
+    for overrides, named in (
+        ((out, "durration_s=5"), "'durration_s'"),  # fails at composition
+        ((out, "seed=one"), "seed=one"),
+        (("seed=1",), "out"),  # left ???
+    ):
+        assert cli(*overrides) == 2, overrides
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and named in err[0], (overrides, err)
+    assert not any(tmp_path.iterdir()), "nothing written"
+    assert cli(out, "+preroll_s=5") == 2  # not a key of the command, even when appended
+    assert "preroll_s" in capsys.readouterr().err
+    assert not (tmp_path / "world" / "manifest.json").exists()
+    assert cli("--cfg", "job") == 0
+    shown = capsys.readouterr().out
+    assert all(f"{key}:" in shown for key in SyntheticWorldConfig.__dataclass_fields__)
+
+
+def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "unpred.data.synthetic", f"out={tmp_path}", "planted=false"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env={
+            **os.environ,
+            "PYTHONPATH": os.pathsep.join(
+                [str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")]
+            ),
+        },
+    )
+    assert result.returncode == 2, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "error: Could not override 'planted': Key 'planted' not in 'SyntheticWorldConfig'"
+    ]
+    assert not any(tmp_path.iterdir()), "nothing written"
 
 
 def test_the_ngsim_reader_reads_the_world(clean_world, clean_tracks):

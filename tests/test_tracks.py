@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from unpred.data.report import DataReport
-from unpred.data.tracks import check_plausible_units, finalize_tracks
+from unpred.data.tracks import check_plausible_units, finalize_tracks, lane_spacing
 from unpred.utils.errors import DataError
 
 
@@ -65,3 +65,30 @@ def test_units_plausibility():
         check_plausible_units(df.assign(x=df["x"] * 0.3048), source="f", unit="feet")
     with pytest.raises(DataError, match="length"):
         check_plausible_units(df.assign(length=1.3), source="f", unit="feet")
+
+
+def lanes_at(centres: dict[int, float]) -> pd.DataFrame:
+    """Two frames of one vehicle per lane, at the given lateral centres (m)."""
+    return pd.concat(
+        [table([0, 1], x=[x, x]).assign(lane=lane, vehicle_id=lane) for lane, x in centres.items()]
+    )
+
+
+def test_lane_spacing_counts_the_empty_lanes_between_occupied_ones():
+    # A small sample with lanes 1, 3 and 5 only: centres 7.2 m apart are 3.6 m per lane.
+    df = lanes_at({1: 1.8, 3: 9.0, 5: 16.2})
+    assert lane_spacing(df) == pytest.approx(3.6)
+    check_plausible_units(df, source="f", unit="feet")
+    with pytest.raises(DataError, match="lanes are 1.10 m apart"):
+        check_plausible_units(df.assign(x=df["x"] * 0.3048), source="f", unit="feet")
+    # Lanes inferred from x with configured edges: their spacing is the edges', not checked.
+    check_plausible_units(
+        df.assign(x=df["x"] * 0.3048), source="f", unit="feet", lanes_from_positions=True
+    )
+
+
+def test_lane_spacing_ignores_ramps_side_by_side():
+    # US-101: lanes 1-6, the on-ramp 7 right of lane 6, the off-ramp 8 at the same x as 7.
+    centres = {lane: 1.8 + 3.6 * (lane - 1) for lane in range(1, 7)} | {7: 23.4, 8: 23.4}
+    assert lane_spacing(lanes_at(centres)) == pytest.approx(3.6)
+    assert lane_spacing(lanes_at({2: 5.0})) is None

@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from unpred.experiments.transfer import transfer_data_config, transfer_dir
+from unpred.experiments.transfer import transfer_dir
+from unpred.schema import transfer_data_config
 from unpred.utils.errors import ConfigError
 
 RUN = {"paths": {"data_dir": "/store"}, "seed": 3, "data": {"name": "ngsim_us101"}}
@@ -23,6 +24,15 @@ def test_a_data_config_resolves_against_the_run_and_takes_overrides():
 def test_an_unknown_data_config_is_refused_with_the_known_ones():
     with pytest.raises(ConfigError, match=r"transfer.data='nope'.*ngsim_i80"):
         transfer_data_config("nope", None, RUN)
+
+
+def test_overrides_are_checked_against_the_data_configs_schema():
+    with pytest.raises(ConfigError, match=r"transfer.overrides.roott"):
+        transfer_data_config("ngsim_i80", {"roott": "/data/i80"}, RUN)
+    with pytest.raises(ConfigError, match=r"transfer.overrides.generator.duration_s"):
+        transfer_data_config("synthetic", {"generator": {"duration_s": "long"}}, RUN)
+    with pytest.raises(ConfigError, match=r"\+transfer.overrides.root="):
+        transfer_data_config("highd", None, RUN)
 
 
 def test_results_go_under_the_dataset_and_its_fingerprint():

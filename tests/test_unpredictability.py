@@ -15,6 +15,7 @@ from unpred.unpredictability.measure import (
     compute_z_reference,
 )
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 START = 150  # window start frame; every car of the scenes below is on the road 3 s before
 
@@ -135,8 +136,8 @@ def test_weaving_car_is_unpredictable_and_the_steady_one_is_not(trained, world, 
 
 def test_bad_z_config_is_a_config_error():
     with pytest.raises(ConfigError, match="measure='mse'"):
-        ZConfig.from_dict({"measure": "mse"})
+        build(ZConfig, {"measure": "mse"}, "predictor.z")
     with pytest.raises(ConfigError, match="t_n_s=0.25"):
-        ZConfig.from_dict({"t_n_s": 0.25})
-    with pytest.raises(ConfigError, match="unknown key"):
-        ZConfig.from_dict({"tn": 0.2})
+        build(ZConfig, {"t_n_s": 0.25}, "predictor.z")
+    with pytest.raises(ConfigError, match="predictor.z.tn"):
+        build(ZConfig, {"tn": 0.2}, "predictor.z")

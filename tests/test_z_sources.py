@@ -81,13 +81,14 @@ def test_placebos_are_reproducible_per_seed_split_and_source():
 FEATURES7 = ["phi_d", "phi_v", "phi_a", "phi_p", "phi_f", "phi_pz", "phi_fz"]
 
 
-def test_model_specs_read_both_forms_and_check_them():
+def test_model_specs_read_the_models_and_check_them():
     cfg = {
         "reward": {
             "models": {
-                "baseline": FEATURES7[:5],
+                "baseline": {"features": FEATURES7[:5]},
                 "unpredictability": {"features": FEATURES7},
                 "placebo": {"features": FEATURES7, "z": "noise"},
+                "dropped": None,
             }
         }
     }
@@ -98,11 +99,14 @@ def test_model_specs_read_both_forms_and_check_them():
     # A model without z features plans on the observed scenarios whatever its z says.
     cfg["reward"]["models"]["baseline"] = {"features": FEATURES7[:5], "z": "noise"}
     assert model_specs(cfg)["baseline"].scenes_source == "observed"
+    aware = {"features": FEATURES7}
     bad = [
-        ({"unpredictability": FEATURES7}, "must define 'baseline'"),
-        ({"baseline": FEATURES7, "unpredictability": {"features": FEATURES7, "z": "x"}}, "z="),
-        ({"baseline": FEATURES7, "unpredictability": {"feature": FEATURES7}}, "expected keys"),
-        ({"baseline": ["phi_q"], "unpredictability": FEATURES7}, "phi_q"),
+        ({"unpredictability": aware}, "must define 'baseline'"),
+        ({"baseline": aware, "unpredictability": {"features": FEATURES7, "z": "x"}}, "z="),
+        ({"baseline": aware, "unpredictability": {"feature": FEATURES7}}, "ility.feature:"),
+        ({"baseline": aware, "unpredictability": {"z": "noise"}}, "unpredictability.features"),
+        ({"baseline": FEATURES7, "unpredictability": aware}, "^reward"),
+        ({"baseline": {"features": ["phi_q"]}, "unpredictability": aware}, "phi_q"),
     ]
     for models, message in bad:
         with pytest.raises(ConfigError, match=message):
@@ -130,5 +134,9 @@ def test_labelled_z_marks_the_erratic_neighbours_of_each_period(tmp_path):
 
 
 def test_a_null_model_is_left_out():
-    models = {"baseline": FEATURES7[:5], "unpredictability": FEATURES7, "sigma": None}
+    models = {
+        "baseline": {"features": FEATURES7[:5]},
+        "unpredictability": {"features": FEATURES7},
+        "sigma": None,
+    }
     assert list(model_specs({"reward": {"models": models}})) == ["baseline", "unpredictability"]

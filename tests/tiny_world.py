@@ -7,9 +7,9 @@ on a section of road, so tracks start and end at different frames. Three cars ar
 - ``weaving_id`` weaves inside lane 1 (a sinusoid of ``weave_amplitude_m``, ``weave_period_s``),
 - ``constant_id`` drives in lane 2 at exactly constant speed in the lane centre.
 The output is the canonical SMOOTHED tracks table (``unpred.data.tracks``): positions smoothed
-with the symmetric exponential moving average of SPEC 2.2 (T = 0.5 s), raw ones kept in
-``x_raw``/``y_raw``, heading, speed and turn rate by forward differences (the last frame of a
-track repeats the one before it).
+with the symmetric exponential moving average of docs/method/data.md#smoothing-and-derivatives (T =
+0.5 s), raw ones kept in ``x_raw``/``y_raw``, heading, speed and turn rate by forward differences
+(the last frame of a track repeats the one before it).
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ def lane_centre(lane: int) -> float:
 
 
 def symmetric_ema(values: np.ndarray, smoothing_s: float = 0.5) -> np.ndarray:
-    """SPEC 2.2 smoothing of one track ``(n,)``: the window shrinks symmetrically at the ends."""
+    """The smoothing of docs/method/data.md#smoothing-and-derivatives on one track ``(n,)``:
+    the window shrinks symmetrically at the ends."""
     n = len(values)
     d = smoothing_s / DT
     i = np.arange(n)

@@ -10,16 +10,17 @@ from __future__ import annotations
 
 import logging
 import time
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 from torch.utils.tensorboard import SummaryWriter
 
-from unpred.experiments.transfer import run_transfer, transfer_data_config
+from unpred.experiments.transfer import TransferConfig, run_transfer
 from unpred.experiments.two_stage import two_stage_report
 from unpred.experiments.zigzag import zigzag_report
 from unpred.pipeline import cache
-from unpred.pipeline.figures import write_figures
+from unpred.pipeline.figures import FiguresConfig, write_figures
 from unpred.pipeline.reports import write_weights
 from unpred.pipeline.run import (
     HPARAM_KEYS,
@@ -32,8 +33,10 @@ from unpred.pipeline.run import (
     summary,
     tabulate,
 )
+from unpred.schema import ZigzagOptions, transfer_data_config
 from unpred.unpredictability.sources import OBSERVED
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger("unpred")
 
@@ -67,11 +70,13 @@ def evaluate_job(eval_cfg: dict[str, Any]) -> dict[str, float]:
     cache.start_clock()
     run_dir = Path(eval_cfg["run_dir"])
     cfg = load_run_config(run_dir)
-    transfer = eval_cfg.get("transfer") or {}
+    figures = build(FiguresConfig, eval_cfg.get("figures"), "figures")
+    zigzag = build(ZigzagOptions, eval_cfg.get("zigzag"), "zigzag")
+    transfer = build(TransferConfig, eval_cfg.get("transfer"), "transfer")
     target_data = None
-    if transfer.get("data"):
+    if transfer.data:
         # Resolved first, so a bad transfer config fails before any work.
-        target_data = transfer_data_config(transfer["data"], transfer.get("overrides"), cfg)
+        target_data = transfer_data_config(transfer.data, transfer.overrides, cfg)
     metrics: dict[str, float] = {}
     texts: list[str] = []
     with SummaryWriter(str(run_dir / "tensorboard")) as writer:
@@ -87,21 +92,20 @@ def evaluate_job(eval_cfg: dict[str, Any]) -> dict[str, float]:
             metrics.update(tab.metrics)
             metrics.update(two_metrics)
             texts.append(tab.text + two_text)
-        figure_split = eval_cfg["figures"]["split"]
-        if figure_split in plans_by_split and len(scenes[figure_split]):
-            figures = write_figures(
-                scenes[figure_split],
-                plans_by_split[figure_split],
+        if figures.split in plans_by_split and len(scenes[figures.split]):
+            written = write_figures(
+                scenes[figures.split],
+                plans_by_split[figures.split],
                 run_dir / "figures",
-                eval_cfg["figures"],
+                figures,
                 writer,
             )
-            log.info("figures: %s", ", ".join(str(p) for p in figures))
-        if (eval_cfg.get("zigzag") or {}).get("enabled"):
+            log.info("figures: %s", ", ".join(str(p) for p in written))
+        if zigzag.enabled:
             tracks = stages.prepared.load_tracks()
             metrics.update(
                 zigzag_report(
-                    eval_cfg["zigzag"],
+                    asdict(zigzag),
                     cfg,
                     scenes,
                     tracks,

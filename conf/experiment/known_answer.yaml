@@ -1,9 +1,10 @@
 # @package _global_
-# The package's self-check (SPEC 10): the whole pipeline on the synthetic world with the
+# The package's self-check (docs/method/synthetic_world.md): the whole pipeline on the synthetic world with the
 # planted caution effect on (default) and off, same seeds otherwise:
 #   python train.py experiment=known_answer
 #   python train.py experiment=known_answer data.generator.planted_effect=false
-# then python evaluate.py run_dir=outputs/synthetic/known_answer_effect{True,False}.
+# then python evaluate.py run_dir=outputs/synthetic/known_answer_effect{True,False}
+#   evaluation=known_answer (its comparisons: conf/evaluation/known_answer.yaml).
 # Besides the paper's two rewards it fits the shuffled placebo and a positive control whose
 # z is the generator's own erratic label (z: labels), the z a perfect measure would give.
 #

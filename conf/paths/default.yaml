@@ -1,2 +1,1 @@
-# Where inputs are found; relative paths are relative to the launch folder.
-data_dir: data             # generated synthetic worlds and prepared scenario caches
+# Where inputs are found: unpred.schema.PathsConfig (data_dir: data).

@@ -1,4 +1,4 @@
-# The rewards learned and compared (SPEC 5, 8): each maps a name to its features and the source
+# The rewards learned and compared (docs/method/features.md, 8): each maps a name to its features and the source
 # of the z that phi_pz / phi_fz read (unpred.unpredictability.sources): observed | sigma | shuffled | noise.
 # baseline (theta_w in R^5_{>=0}) and unpredictability (theta_w+ in R^7_{>=0}) are the paper's;
 # the others are controls, each compared with both in the results tables. Drop one with

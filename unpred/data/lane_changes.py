@@ -1,4 +1,4 @@
-"""Detection of lane changes in a tracks table (SPEC 2.3).
+"""Detection of lane changes in a tracks table (docs/method/data.md#lane-change-scenarios).
 
 A lane change is a change of a vehicle's lane label: ``lc_frame`` is the first frame in the new
 lane. It is kept when

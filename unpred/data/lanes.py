@@ -11,6 +11,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from unpred.data.tracks import FEET, LANE_SPACING_RANGE_M
 from unpred.utils.errors import ConfigError
 
 OUTSIDE = 0
@@ -20,7 +21,9 @@ OUTSIDE = 0
 def check_boundaries(boundaries_ft: Sequence[float]) -> np.ndarray:
     """Return the lane edges as a float64 array ``(B,)``, or raise :class:`ConfigError`.
 
-    Edges must be finite, at least two, and strictly increasing (left to right).
+    Edges must be finite, at least two, strictly increasing (left to right), and lanes as
+    wide as highway lanes in feet (median width in :data:`LANE_SPACING_RANGE_M` after
+    conversion): edges written in metres would put most of a site off the lanes.
     """
     edges = np.asarray(list(boundaries_ft), dtype=np.float64)
     if edges.ndim != 1 or edges.size < 2:
@@ -32,6 +35,13 @@ def check_boundaries(boundaries_ft: Sequence[float]) -> np.ndarray:
     if np.any(np.diff(edges) <= 0):
         raise ConfigError(
             f"lane_boundaries_ft must increase strictly from left to right, got {edges.tolist()}"
+        )
+    width_m = float(np.median(np.diff(edges))) * FEET
+    low, high = LANE_SPACING_RANGE_M
+    if not low <= width_m <= high:
+        raise ConfigError(
+            f"lane_boundaries_ft {edges.tolist()} make lanes {width_m:.2f} m wide (median; "
+            f"expected {low:g}-{high:g} m): are they in feet?"
         )
     return edges
 

@@ -1,7 +1,7 @@
 """Prepare a dataset: read -> smooth -> find lane changes -> build scenarios -> save per split.
 
-Run it alone with ``python -m unpred.data.prepare [data=ngsim_us101 data.root=...]``; the
-pipeline calls :func:`prepare`. Outputs in ``cache_dir/<fingerprint>/``, so that preparations
+Run it alone with ``python prepare.py [data=ngsim_us101 data.root=...]``; the pipeline calls
+:func:`prepare`. Outputs in ``cache_dir/<fingerprint>/``, so that preparations
 with other settings (a sweep over the smoothing width, say) sit side by side and jobs running
 in parallel never write the same file with different contents:
 - ``tracks.pt``: the smoothed canonical tracks table (for the predictor and z),
@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import hydra
-from omegaconf import DictConfig
+from tqdm.auto import tqdm
 
 from unpred.data.extract import build_scenarios
 from unpred.data.lane_changes import find_lane_changes
@@ -32,12 +33,15 @@ from unpred.data.splits import SPLITS
 from unpred.data.synthetic import SyntheticConfig, generate_world, world_is_current
 from unpred.data.tracks import DT, load_tracks, save_tracks
 from unpred.utils.artefacts import fingerprint, stored_fingerprint
-from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
+from unpred.utils.options import build
 
 log = logging.getLogger(__name__)
 
-PREPARE_VERSION = 1
+PREPARE_VERSION = 2
 """Bump when the preparation code changes what it produces, so old caches count as stale."""
+
+STEPS = ("read", "smooth", "lane changes", "scenarios", "save")
+"""The steps of a preparation, as its progress bar counts them."""
 
 
 @dataclass
@@ -80,7 +84,7 @@ def ensure_synthetic_world(data_cfg: dict[str, Any]) -> None:
     """Generate the synthetic world into ``data.root`` unless an identical one is there."""
 
     root = Path(str(data_cfg["root"]))
-    config = SyntheticConfig.from_dict(data_cfg.get("generator") or {})
+    config = build(SyntheticConfig, data_cfg.get("generator"), "data.generator")
     periods = tuple(data_cfg["periods"])
     if world_is_current(root, config, periods):
         return
@@ -123,47 +127,48 @@ def prepare(
 
 
 def _compute(data_cfg: dict[str, Any], pre: dict[str, Any], prepared: PreparedData) -> None:
-
     report = DataReport()
-    log.info("reading %s", data_cfg["name"])
-    tracks = read_dataset(data_cfg, report, max_gap_s=float(pre["max_gap_s"]))
-    log.info("smoothing %d rows", len(tracks))
-    tracks = smooth_tracks(tracks, smoothing_s=float(pre["smoothing_s"]))
-    lane_changes = find_lane_changes(
-        tracks,
-        debounce_s=float(pre["debounce_s"]),
-        excluded_lanes=tuple(data_cfg.get("excluded_lanes") or ()),
-        report=report,
-    )
-    scenarios = build_scenarios(
-        tracks,
-        lane_changes,
-        before_s=float(pre["before_s"]),
-        after_s=float(pre["after_s"]),
-        centreline_band_m=float(pre["centreline_band_m"]),
-        split_fractions=(float(pre["split"]["train"]), float(pre["split"]["val"])),
-        report=report,
-    )
-    for split in SPLITS:
-        report.count("scenarios", split, len(scenarios[split]))
-    save_tracks(prepared.tracks_path, tracks, prepared.fingerprint)
-    for split in SPLITS:
-        scenarios[split].save(prepared.scenario_path(split), prepared.fingerprint)
-    report.save(prepared.report_path)
+    # Reading dominates and has its own bar over periods; smoothing and extraction work on
+    # every vehicle at once, so this bar counts steps rather than vehicles.
+    with tqdm(
+        total=len(STEPS), desc=f"preparing {data_cfg['name']}", unit="step", leave=False
+    ) as bar:
+        with _step(bar, "read"):
+            tracks = read_dataset(data_cfg, report, max_gap_s=float(pre["max_gap_s"]))
+        with _step(bar, "smooth"):
+            tracks = smooth_tracks(tracks, smoothing_s=float(pre["smoothing_s"]))
+        with _step(bar, "lane changes"):
+            lane_changes = find_lane_changes(
+                tracks,
+                debounce_s=float(pre["debounce_s"]),
+                excluded_lanes=tuple(data_cfg.get("excluded_lanes") or ()),
+                report=report,
+            )
+        with _step(bar, "scenarios"):
+            scenarios = build_scenarios(
+                tracks,
+                lane_changes,
+                before_s=float(pre["before_s"]),
+                after_s=float(pre["after_s"]),
+                centreline_band_m=float(pre["centreline_band_m"]),
+                split_fractions=(float(pre["split"]["train"]), float(pre["split"]["val"])),
+                report=report,
+            )
+        for split in SPLITS:
+            report.count("scenarios", split, len(scenarios[split]))
+        with _step(bar, "save"):
+            save_tracks(prepared.tracks_path, tracks, prepared.fingerprint)
+            for split in SPLITS:
+                scenarios[split].save(prepared.scenario_path(split), prepared.fingerprint)
+            report.save(prepared.report_path)
     report.log_summary()
 
 
-@hydra.main(config_path=CONF_DIR, config_name="prepare", version_base="1.3")
-@exits_cleanly
-def main(cfg: DictConfig) -> None:
-    prepared = prepare(to_plain(cfg.data), to_plain(cfg.preprocess), cfg.cache_dir, force=cfg.force)
-    counts = prepared.report().get("scenarios", {})
-    log.info(
-        "scenarios in %s: %s",
-        prepared.out_dir,
-        ", ".join(f"{split}={counts.get(split, 0)}" for split in SPLITS),
-    )
-
-
-if __name__ == "__main__":
-    main()
+@contextmanager
+def _step(bar: tqdm, name: str) -> Iterator[None]:
+    """Show ``name`` on the bar while the step runs; count it when it is done."""
+    assert name in STEPS, name
+    bar.set_postfix_str(name)
+    log.info("%s: %s", bar.desc, name)
+    yield
+    bar.update()

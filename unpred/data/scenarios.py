@@ -2,8 +2,8 @@
 
 Notation: N scenarios, K action steps (70 for the 7 s window at 10 Hz), M = 4 neighbour slots.
 Step k = 0..K indexes the states x_0..x_K of the window; action u_k moves x_k to x_{k+1}.
-Everything is in the scenario frame (SPEC 0) translated so that the ego starts at (0, 0);
-``offset`` is the translation that was subtracted, so ``pos + offset`` is back in the
+Everything is in the scenario frame (docs/method/conventions.md) translated so that the ego starts
+at (0, 0); ``offset`` is the translation that was subtracted, so ``pos + offset`` is back in the
 tracks table's frame.
 
 Neighbour slots, in this order (``NEIGHBOUR_SLOTS``): preceding and following vehicle in the

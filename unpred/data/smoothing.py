@@ -1,4 +1,5 @@
-"""Smoothing of positions and the kinematics derived from them (SPEC 2.2).
+"""Smoothing of positions and the kinematics derived from them
+(docs/method/data.md#smoothing-and-derivatives).
 
 Notation: a track is n consecutive frames of one vehicle, dt apart; p_k = (x_k, y_k).
 

@@ -1,4 +1,5 @@
-"""Train/validation/test split by vehicle id, the CS-LSTM rule (SPEC 2.3).
+"""Train/validation/test split by vehicle id, the CS-LSTM rule
+(docs/method/data.md#lane-change-scenarios).
 
 Within each (dataset, period) file, vehicles with id <= train * max_id are train, those with
 id <= val * max_id validation, the rest test. Predictor samples and lane changes use the same

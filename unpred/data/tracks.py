@@ -2,8 +2,8 @@
 
 One row per (dataset, period, vehicle_id, frame); SI units; 10 Hz; the vehicle's centre;
 scenario-frame axes (``x`` lateral, growing to the right of the direction of travel,
-``y`` longitudinal, growing along it; see SPEC 0). Readers return the *raw* table;
-:func:`unpred.data.smoothing.smooth_tracks` replaces ``x``/``y`` with smoothed positions,
+``y`` longitudinal, growing along it; see docs/method/conventions.md). Readers return the *raw*
+table; :func:`unpred.data.smoothing.smooth_tracks` replaces ``x``/``y`` with smoothed positions,
 keeps the raw ones as ``x_raw``/``y_raw`` and adds the columns of ``KINEMATIC_COLUMNS``.
 
 Columns (name: dtype, meaning)
@@ -148,34 +148,64 @@ def _interpolate_gaps(df: pd.DataFrame) -> pd.DataFrame:
     return pd.concat(pieces, ignore_index=True)[list(TRACK_COLUMNS)]
 
 
-def check_plausible_units(df: pd.DataFrame, *, source: str, unit: str) -> None:
+LENGTH_RANGE_M = (2.0, 25.0)
+"""Median vehicle lengths (m) that a highway sample can have."""
+
+LANE_SPACING_RANGE_M = (2.5, 5.5)
+"""Distances (m) between neighbouring lane centres of a highway."""
+
+
+def lane_spacing(df: pd.DataFrame) -> float | None:
+    """Distance between neighbouring lane centres (m) seen in a tracks table; None below 2 lanes.
+
+    A lane's centre is the median ``x`` of its rows. Occupied lanes need not be neighbours (a
+    small sample can hold lanes 1, 3 and 5 only), so each gap between consecutive occupied
+    lanes is divided by the number of lane widths it spans; the median of these per-lane gaps
+    is returned. The median, not the smallest, because ramp lanes (NGSIM's 7 on-ramp and 8
+    off-ramp) can lie side by side at the same ``x``.
+    """
+    centres = df.groupby("lane")["x"].median().sort_index()
+    if len(centres) < 2:
+        return None
+    lanes = centres.index.to_numpy(dtype=np.float64)
+    per_lane = np.diff(centres.to_numpy()) / np.diff(lanes)
+    return float(np.median(np.abs(per_lane)))
+
+
+def check_plausible_units(
+    df: pd.DataFrame, *, source: str, unit: str, lanes_from_positions: bool = False
+) -> None:
     """Refuse tracks whose geometry says they are in other units than ``unit`` claims.
 
     Works on a canonical (already converted to metres) table: highway lanes are 2.5-5.5 m apart
-    and cars 2-25 m long. A file in metres read as feet shrinks both by 0.3048, one in feet
-    read as metres stretches them by 3.28, and either falls outside these ranges.
+    (:func:`lane_spacing`) and cars 2-25 m long. A file in metres read as feet shrinks both by
+    0.3048, one in feet read as metres stretches them by 3.28, and either falls outside these
+    ranges. With ``lanes_from_positions`` (lanes inferred from ``x`` with configured edges) the
+    spacing of the lanes is that of the edges, not a property of the file, and is not checked.
     """
     lengths = df["length"].to_numpy()
     lengths = lengths[lengths > 0]
     if lengths.size:
         median_length = float(np.median(lengths))
-        if not 2.0 <= median_length <= 25.0:
+        low, high = LENGTH_RANGE_M
+        if not low <= median_length <= high:
             raise DataError(
-                f"median vehicle length is {median_length:.2f} m after reading as {unit}; "
-                f"are the values in {unit}?",
+                f"median vehicle length is {median_length:.2f} m after reading as {unit} "
+                f"(expected {low:g}-{high:g} m); are the values in {unit}?",
                 file=source,
                 column="length",
             )
-    lane_x = df.groupby("lane")["x"].median().sort_index()
-    if len(lane_x) >= 2:
-        spacing = float(np.median(np.diff(lane_x.to_numpy())))
-        if not 2.5 <= abs(spacing) <= 5.5:
-            raise DataError(
-                f"lanes are {abs(spacing):.2f} m apart after reading as {unit}; "
-                f"are the values in {unit}?",
-                file=source,
-                column="x",
-            )
+    if lanes_from_positions:
+        return
+    spacing = lane_spacing(df)
+    low, high = LANE_SPACING_RANGE_M
+    if spacing is not None and not low <= spacing <= high:
+        raise DataError(
+            f"lanes are {spacing:.2f} m apart after reading as {unit} (median distance between "
+            f"neighbouring lane centres; expected {low:g}-{high:g} m); are the values in {unit}?",
+            file=source,
+            column="x",
+        )
 
 
 _STRING_COLUMNS = ("dataset", "period")

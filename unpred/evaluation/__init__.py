@@ -1,4 +1,4 @@
-"""Evaluation of planned trajectories against the human ones (SPEC 8)."""
+"""Evaluation of planned trajectories against the human ones (docs/method/evaluation.md)."""
 
 from unpred.evaluation.metrics import mean_euclidean_error, table_row, weighted_average_row
 

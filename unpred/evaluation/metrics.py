@@ -2,7 +2,7 @@
 
 Notation: N trajectories, K steps; states x = (x, y, psi), positions p = (x, y) in metres.
 
-    MEE_n = (1/K) sum_{k=1..K} |p_k(plan) - p_k(human)|        (SPEC 8)
+    MEE_n = (1/K) sum_{k=1..K} |p_k(plan) - p_k(human)|        (docs/method/evaluation.md)
 
 x_0 is shared by construction (both start from the recorded initial state), so it is left out
 of the mean whether or not the inputs include it.
@@ -96,7 +96,7 @@ def _improvement(mean_w: float, mean_wplus: float) -> float:
 
 
 def weighted_average_row(rows: Sequence[dict[str, Any]], name: str = "weighted average") -> dict:
-    """The average of ``table_row`` rows weighted by their counts (SPEC 8).
+    """The average of ``table_row`` rows weighted by their counts (docs/method/evaluation.md).
 
     - means: count-weighted, i.e. the mean over all trajectories pooled;
     - standard deviations: those of all trajectories pooled, exactly, from the rows' counts,

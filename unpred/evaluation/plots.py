@@ -1,9 +1,9 @@
 """The paper's figures: scenario snapshots, mean +- 3 sigma state bands, scenario animations.
 
 Notation: N scenarios, K action steps, M = 4 neighbour slots; states x = (x, y, psi) in the
-scenario frame of SPEC 0 (x lateral, growing to the right of travel; y longitudinal; psi from
-+x, ~pi/2 driving straight). ``plans`` maps a reward model's name ("baseline",
-"unpredictability", ...) to its planned states (N, K+1, 3), laid out as
+scenario frame of docs/method/conventions.md (x lateral, growing to the right of travel; y
+longitudinal; psi from +x, ~pi/2 driving straight). ``plans`` maps a reward model's name
+("baseline", "unpredictability", ...) to its planned states (N, K+1, 3), laid out as
 ``ScenarioBatch.ego_states``.
 
 Snapshot axes: longitudinal y runs horizontally (travel to the right) and lateral x

@@ -1,7 +1,7 @@
 """Tables I and II of the paper: MEE of the baseline and unpredictability-aware rewards.
 
 Notation: for each dataset (period) there are n trajectories, and for each trajectory the
-MEE (metres, SPEC 8) of the plan under the baseline reward theta_w and under the
+MEE (metres, docs/method/evaluation.md) of the plan under the baseline reward theta_w and under the
 unpredictability-aware reward theta_w+. A table has one row per dataset,
 
     n,  mean +- std of MEE_w,  mean +- std of MEE_w+,  % Imp = (MEE_w - MEE_w+) / MEE_w * 100,

@@ -1,6 +1,8 @@
-"""Read a whole Hydra sweep folder, tabulate every job, and name the best setting (SPEC 9).
+"""Read a whole Hydra sweep folder, tabulate every job, and name the best setting
+(docs/method/sweeps.md).
 
-    python -m unpred.experiments.aggregate MULTIRUN_DIR [--metric train/mee_wplus] [--out DIR]
+    python -m unpred.experiments.aggregate multirun_dir=MULTIRUN_DIR [metric=train/mee_wplus] \\
+        [out=DIR]
 
 A multirun folder holds one subfolder per job, named by its job number (``0/``, ``1/``, ...;
 ``hydra.sweep.subdir: ${hydra.job.num}`` in conf/hydra), each with
@@ -16,25 +18,34 @@ metrics.json cannot be read as numbers; in the written summary, ``incomplete`` w
 the selection metric), one column per override key, one column per metric,
 and a ``note`` saying what went wrong. No job is dropped. The best setting is the job with the
 lowest value of the selection metric, by default the training MEE of the
-unpredictability-aware reward (the paper's rule).
+unpredictability-aware reward (the paper's rule). The summary is written to ``out`` (by default
+the multirun folder); the keys and their defaults are :class:`AggregateConfig` (``--cfg job``
+prints them). Hydra's own files go to ``outputs/aggregate/<date_time>`` (conf/aggregate.yaml),
+not into the sweep, which may not exist. Exit status 0, or 2 on bad input (one line on stderr
+naming the folder or the key).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import sys
-from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import hydra
 import pandas as pd
 import yaml
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig
 
 from unpred.utils.artefacts import atomic_write_text
-from unpred.utils.errors import ConfigError, UnpredError
+from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
+from unpred.utils.errors import ConfigError
+from unpred.utils.hydra_app import run_app
+from unpred.utils.options import build
 
 # named, not __name__, so that `python -m` logs under the package and not "__main__"
 log = logging.getLogger("unpred.experiments.aggregate")
@@ -46,6 +57,20 @@ SUMMARY_STEM = "sweep_summary"
 BEST_FILE = "best.json"
 # Columns every row has; an override key with one of these names gets an "override:" prefix.
 RESERVED = ("job", "status", "note", "overrides")
+CONFIG_NAME = "aggregate"
+"""The command's config, conf/aggregate.yaml."""
+
+
+@dataclass
+class AggregateConfig:
+    """The keys of ``python -m unpred.experiments.aggregate`` (its config's schema)."""
+
+    multirun_dir: str = MISSING  # a Hydra multirun folder (hydra.sweep.dir of the sweep)
+    metric: str = DEFAULT_METRIC  # the selection metric: the lowest value is the best job
+    out: str | None = None  # folder of the summary and best.json; null: multirun_dir
+
+
+ConfigStore.instance().store(name=f"{CONFIG_NAME}_schema", node=AggregateConfig)
 
 
 def job_folders(folder: Path) -> list[Path]:
@@ -274,36 +299,27 @@ def write_summary(
     return paths
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="python -m unpred.experiments.aggregate",
-        description="Tabulate a Hydra multirun folder and name the job with the lowest metric.",
-    )
-    parser.add_argument("folder", metavar="MULTIRUN_DIR", type=Path)
-    parser.add_argument(
-        "--metric", default=DEFAULT_METRIC, help=f"selection metric (default {DEFAULT_METRIC})"
-    )
-    parser.add_argument(
-        "--out", type=Path, default=None, help="output folder (default MULTIRUN_DIR)"
-    )
-    return parser
+def aggregate_sweep(options: AggregateConfig) -> dict[str, Path]:
+    """Tabulate the sweep the command line names, write the summary and print it.
 
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; returns 0, or 2 with a one-line error on stderr for a bad sweep folder."""
-    args = _parser().parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        df = collect_jobs(args.folder)
-        paths = write_summary(df, args.out or args.folder, args.metric)
-    except UnpredError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    best = best_job(df, args.metric)
-    print(format_summary_console(sort_by_metric(df, args.metric), best), end="")
+    Returns the paths written (see :func:`write_summary`); raises :class:`ConfigError` naming
+    the folder for a folder that is not a sweep or a sweep without the metric.
+    """
+    folder = Path(options.multirun_dir)
+    df = collect_jobs(folder)
+    paths = write_summary(df, Path(options.out) if options.out else folder, options.metric)
+    best = best_job(df, options.metric)
+    print(format_summary_console(sort_by_metric(df, options.metric), best), end="")
     log.info("wrote %s", ", ".join(str(p) for p in paths.values()))
-    return 0
+    return paths
+
+
+@hydra.main(config_path=CONF_DIR, config_name=CONFIG_NAME, version_base="1.3")
+@exits_cleanly
+def main(cfg: DictConfig) -> None:
+    """The command: exits 0, or 2 with a one-line error on stderr for a bad sweep folder."""
+    aggregate_sweep(build(AggregateConfig, to_plain(cfg), CONFIG_NAME))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_app(main))

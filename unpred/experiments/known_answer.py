@@ -1,9 +1,11 @@
-"""The known-answer check (SPEC 10): the same pipeline on the synthetic world with the planted
-caution effect on and off; the unpredictability-aware reward must improve the fit
+"""The known-answer check (docs/method/synthetic_world.md): the same pipeline on the synthetic world
+with the planted caution effect on and off; the unpredictability-aware reward must improve the fit
 significantly with it, and not without it.
 
-    python -m unpred.experiments.known_answer outputs/synthetic/known_answer_effectTrue \\
-        outputs/synthetic/known_answer_effectFalse [--split test] [--out self_check.md]
+    python -m unpred.experiments.known_answer \\
+        effect_on=outputs/synthetic/known_answer_effectTrue \\
+        effect_off=outputs/synthetic/known_answer_effectFalse [split=test] [statistic=median] \\
+        [out=self_check.md]
 
 reads the two evaluated run folders' ``metrics.json``. "Significantly" is judged by the
 two-stage interval of MEE_w - MEE_w+
@@ -12,36 +14,40 @@ training demonstrations and of the test trajectories), which evaluate.py writes 
 comparisons of ``two_stage`` in conf/evaluate.yaml (it needs ``[baseline, unpredictability]``
 and ``[placebo_shuffled, unpredictability]``). With the effect, the aware reward must beat
 both the baseline and the shuffled placebo (intervals above 0); without it, it must not beat
-the placebo (SPEC 10: not significantly better). Beating the baseline alone is not taken as
-an effect of z: two extra features can absorb some of the baseline's misfit whatever z they
-read, the paper's own caveat, and only the placebo separates that flexibility from z's
-information. The interval is that of the median difference by
-default (``--statistic mean`` for the mean): a few plans that switch local optimum dominate
-the mean of a few hundred differences. The per-trajectory paired intervals (test
-trajectories resampled, weights fixed) of every comparison of ``paired_{split}`` are printed
-beside it; they do not decide, because they count any two different weight vectors as
-different rewards (see that module).
+the placebo (docs/method/synthetic_world.md: not significantly better). Beating the baseline alone
+is not taken as an effect of z: two extra features can absorb some of the baseline's misfit whatever
+z they read, the paper's own caveat, and only the placebo separates that flexibility from z's
+information. The interval is that of the median difference by default (``statistic=mean`` for the
+mean): a few plans that switch local optimum dominate the mean of a few hundred differences. The
+per-trajectory paired intervals (test trajectories resampled, weights fixed) of every comparison of
+``paired_{split}`` are printed beside it; they do not decide, because they count any two different
+weight vectors as different rewards (see that module).
 
 Where the run folders hold their plans and the world its ground truth
 (``lane_changes-<period>.csv``), the report also splits MEE_w - MEE_w+ into the lane changes
 the planted effect can touch (an erratic target-lane leader or follower) and the others: the
 effect should show in the first group only. Exit status 0 when the check passes, 1 when it
-fails, 2 on bad input.
+fails, 2 on bad input (one line on stderr naming the key or file). The keys and their defaults
+are :class:`KnownAnswerConfig` (``--cfg job`` prints them); Hydra's own files go to
+``outputs/known_answer/<date_time>`` (conf/known_answer.yaml).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
+import hydra
 import numpy as np
 import pandas as pd
 import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.evaluation.metrics import mean_euclidean_error
@@ -51,12 +57,32 @@ from unpred.experiments.two_stage import metric_group
 from unpred.pipeline.models import AWARE, BASELINE
 from unpred.pipeline.run import load_run_config
 from unpred.utils.artefacts import atomic_write_text, load_tensors
-from unpred.utils.errors import DataError, UnpredError
+from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
+from unpred.utils.errors import ConfigError, DataError, UnpredError
+from unpred.utils.hydra_app import run_app
+from unpred.utils.options import build
 
 PLACEBO = "placebo_shuffled"
 """The control the check needs besides the baseline: z shuffled across neighbours."""
 
+CONFIG_NAME = "known_answer"
+"""The command's config, conf/known_answer.yaml."""
+
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class KnownAnswerConfig:
+    """The keys of ``python -m unpred.experiments.known_answer`` (its config's schema)."""
+
+    effect_on: str = MISSING  # evaluated run folder of the world with the planted effect
+    effect_off: str = MISSING  # ... and of the world without it
+    split: str = "test"  # the lane changes compared
+    statistic: str = "median"  # of the two-stage interval that decides: median or mean
+    out: str | None = None  # also write the report to this file
+
+
+ConfigStore.instance().store(name=f"{CONFIG_NAME}_schema", node=KnownAnswerConfig)
 
 
 def _metrics(run_dir: Path) -> dict[str, float]:
@@ -185,6 +211,8 @@ def check(
 ) -> tuple[bool, str]:
     """(passed, Markdown report) of the known-answer check on two evaluated run folders;
     decided on the two-stage interval of ``statistic`` (mean or median)."""
+    if statistic not in STATISTICS:
+        raise ConfigError(f"statistic: {statistic!r}; expected one of {sorted(STATISTICS)}")
     on_metrics, off_metrics = _metrics(on_dir), _metrics(off_dir)
     on, off = _comparisons(on_metrics, split), _comparisons(off_metrics, split)
     # The deciding statistic's rows first.
@@ -276,19 +304,6 @@ def position(low: float, high: float) -> str:
     return "contains 0"
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("effect_on", type=Path, help="run folder of the world with the effect")
-    parser.add_argument("effect_off", type=Path, help="run folder of the world without it")
-    parser.add_argument("--split", default="test")
-    parser.add_argument("--statistic", choices=sorted(STATISTICS), default="median")
-    parser.add_argument("--out", type=Path, default=None, help="also write the report here")
-    args = parser.parse_args(argv)
-    return run_check(
-        lambda: check(args.effect_on, args.effect_off, args.split, args.statistic), args.out
-    )
-
-
 def run_check(check: Callable[[], tuple[bool, str]], out: Path | None) -> int:
     """Print a check's report (and write it to ``out``); exit status 0 when it passed, 1 when
     it failed, 2 on bad input (the error names the file)."""
@@ -303,5 +318,22 @@ def run_check(check: Callable[[], tuple[bool, str]], out: Path | None) -> int:
     return 0 if passed else 1
 
 
+def known_answer_check(options: KnownAnswerConfig) -> int:
+    """Run the check the command line asks for; its exit status (see :func:`run_check`)."""
+    return run_check(
+        lambda: check(
+            Path(options.effect_on), Path(options.effect_off), options.split, options.statistic
+        ),
+        None if options.out is None else Path(options.out),
+    )
+
+
+@hydra.main(config_path=CONF_DIR, config_name=CONFIG_NAME, version_base="1.3")
+@exits_cleanly
+def main(cfg: DictConfig) -> None:
+    """The command: exits 0 when the check passes, 1 when it fails, 2 on bad input."""
+    sys.exit(known_answer_check(build(KnownAnswerConfig, to_plain(cfg), CONFIG_NAME)))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_app(main))

@@ -8,45 +8,39 @@ predictor, and its lane changes planned under every learned reward, in the run f
       z/, plans/          as in the run folder, for the other dataset
       results/            table_{split}.{md,csv}, paired_{split}.{md,csv}: the same format
 
-Configured by ``transfer`` in conf/evaluate.yaml: ``data`` names a config of conf/data/,
-``overrides`` changes its keys (a dict merged over it), ``splits`` the splits to tabulate.
+Configured by ``transfer`` of evaluate.py (:class:`TransferConfig`): ``data`` names a config of
+conf/data/, ``overrides`` changes its keys (checked against that config's schema),
+``splits`` the splits to tabulate.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-from omegaconf import OmegaConf
 
 from unpred.experiments.two_stage import two_stage_report
 from unpred.pipeline.models import model_specs, scenes_sources
 from unpred.pipeline.run import RunStages, tabulate
 from unpred.pipeline.stages import data_stage, scenario_sources
-from unpred.utils.cli import CONF_DIR
-from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger("unpred")
 
 
-def transfer_data_config(
-    name: str, overrides: dict[str, Any] | None, run_cfg: dict[str, Any]
-) -> dict[str, Any]:
-    """conf/data/<name>.yaml with ``overrides`` merged in, resolved against the run's config.
+@dataclass(frozen=True)
+class TransferConfig:
+    """Cross-dataset generalisation (``transfer`` of evaluate.py).
 
-    Interpolations such as ``${paths.data_dir}`` and ``${seed}`` take the training run's
-    values; ``${data.*}`` refers to the new data config itself.
+    - data: a config of conf/data/ (ngsim_i80, highd, synthetic, ...); None: off
+    - overrides: its keys to change, e.g. ``+transfer.overrides.root=/data/i80``
+    - splits: the splits tabulated, in ``run_dir/transfer/<dataset>-<fingerprint>/results``
     """
-    path = Path(CONF_DIR) / "data" / f"{name}.yaml"
-    if not path.is_file():
-        known = sorted(p.stem for p in path.parent.glob("*.yaml"))
-        raise ConfigError(f"transfer.data={name!r}: no such data config (have {known})")
-    data = OmegaConf.merge(OmegaConf.load(path), OmegaConf.create(overrides or {}))
-    context = OmegaConf.create({k: v for k, v in run_cfg.items() if k != "data"})
-    context.data = data
-    resolved = OmegaConf.to_container(context, resolve=True)
-    return resolved["data"]  # type: ignore[index,return-value]
+
+    data: str | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+    splits: list[str] = field(default_factory=lambda: ["test"])
 
 
 def transfer_dir(run_dir: Path, data_cfg: dict[str, Any], fingerprint: str) -> Path:
@@ -65,7 +59,7 @@ def run_transfer(
 
     Returns the metrics, keyed ``transfer/<dataset>-<fp>/...``, and the console text.
     """
-    transfer = eval_cfg["transfer"]
+    transfer = build(TransferConfig, eval_cfg.get("transfer"), "transfer")
     target = dict(cfg)
     target["data"] = target_data
     prepared = data_stage(target)
@@ -74,7 +68,7 @@ def run_transfer(
     sources = scenario_sources(target, prepared, stages.checkpoint, out_dir, needed)
     where = f" of {target['data']['name']}, rewards learned on {cfg['data']['name']}"
     metrics, texts = {}, []
-    for split in transfer.get("splits") or ["test"]:
+    for split in transfer.splits:
         tab = tabulate(target, eval_cfg, sources, stages.rewards, split, out_dir, where)
         two_metrics, two_text = two_stage_report(
             eval_cfg, target, sources, stages.rewards, split, tab.mee, out_dir

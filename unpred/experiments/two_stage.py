@@ -15,6 +15,7 @@ plans nothing again. Writes ``results/two_stage_{split}.{md,csv}`` and returns m
 from __future__ import annotations
 
 import logging
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,8 +38,45 @@ from unpred.utils.artefacts import (
     stored_fingerprint,
 )
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger("unpred.pipeline")
+
+
+@dataclass(frozen=True)
+class TwoStageConfig:
+    """The two-stage bootstrap of evaluate.py (``two_stage``).
+
+    - resamples: joint resamples, planned under the bootstrap weights of theta 1..resamples
+      (``irl_bootstrap`` of train.py); 0 turns it off
+    - splits: the splits it runs on
+    - comparisons: pairs (a, b) of reward models, MEE_a - MEE_b as in the paired tables
+    - statistics: of the resampled differences (``STATISTICS``); the median resists the few
+      plans that switch local optimum (the known-answer checks decide on it)
+    - confidence: of the intervals
+    - batch_scenarios: scenarios planned per optimiser call (the memory bound)
+    """
+
+    resamples: int = 100
+    splits: list[str] = field(default_factory=lambda: ["test"])
+    comparisons: list[list[str]] = field(default_factory=lambda: [["baseline", "unpredictability"]])
+    statistics: list[str] = field(default_factory=lambda: ["mean", "median"])
+    confidence: float = 0.95
+    batch_scenarios: int = 4000
+
+    def __post_init__(self) -> None:
+        if self.resamples == 1 or self.resamples < 0:
+            raise ConfigError(f"two_stage.resamples must be 0 or >= 2, got {self.resamples}")
+        unknown = [s for s in self.statistics if s not in STATISTICS]
+        if unknown:
+            raise ConfigError(
+                f"two_stage.statistics: {unknown}; expected some of {sorted(STATISTICS)}"
+            )
+        pairs = [p for p in self.comparisons if len(p) != 2]
+        if pairs:
+            raise ConfigError(f"two_stage.comparisons: {pairs} are not pairs of model names")
+        if self.batch_scenarios < 1:
+            raise ConfigError(f"two_stage.batch_scenarios must be >= 1, got {self.batch_scenarios}")
 
 
 def resample_indices(bootstrap: dict[str, Any]) -> list[int]:
@@ -76,11 +114,11 @@ def resampled_mee(
     batch_scenarios: int,
 ) -> torch.Tensor:
     """(len(resamples), N) MEE of the split's plans under the bootstrap weights ``resamples``."""
-    planner_cfg = {k: v for k, v in cfg["planner"].items() if k != "_target_"}
+    planner = build(PlannerConfig, cfg["planner"], "planner")
     boot = fitted.bootstrap
     fp = fingerprint(
         {
-            "planner": planner_cfg,
+            "planner": asdict(planner),
             "split": split,
             "resamples": resamples,
             "bootstrap": {k: boot[k] for k in ("seed", "method", "n_resamples")},
@@ -95,9 +133,7 @@ def resampled_mee(
     position = {r: i for i, r in enumerate(resample_indices(boot))}
     thetas = torch.tensor(boot["thetas"], dtype=torch.float64)[[position[r] for r in resamples]]
     batch = scenes[split].to(torch_device(cfg))
-    mee = mee_under_weights(
-        batch, fitted.reward, thetas, PlannerConfig.from_mapping(planner_cfg), batch_scenarios
-    )
+    mee = mee_under_weights(batch, fitted.reward, thetas, planner, batch_scenarios)
     save_tensors(path, {"mee": mee}, {"model": fitted.name, "resamples": resamples}, fp)
     record(label, "computed", path)
     return mee
@@ -108,7 +144,7 @@ def mee_under_weights(
     reward: LinearReward,
     thetas: torch.Tensor,
     planner: PlannerConfig,
-    batch_scenarios: int = 4000,
+    batch_scenarios: int = TwoStageConfig.batch_scenarios,
 ) -> torch.Tensor:
     """(B, N) MEE of the plans of ``batch`` under each weight vector of ``thetas`` (B, p).
 
@@ -150,28 +186,20 @@ def two_stage_report(
 
     ``mee``: model -> (N,) MEE of its plans under the fitted weights (the point estimate).
     """
-    options = eval_cfg.get("two_stage") or {}
-    count = int(options.get("resamples", 0))
-    if count == 0 or split not in (options.get("splits") or []):
+    options = build(TwoStageConfig, eval_cfg.get("two_stage"), "two_stage")
+    if options.resamples == 0 or split not in options.splits:
         return {}, ""
-    if count < 2:
-        raise ConfigError(f"two_stage.resamples must be 0 or >= 2, got {count}")
     specs = model_specs(cfg)
     seed = int(cfg["seed"])
-    confidence = float(options.get("confidence", 0.95))
-    statistics = [str(s) for s in options.get("statistics") or ["mean"]]
-    unknown = [s for s in statistics if s not in STATISTICS]
-    if unknown:
-        raise ConfigError(f"two_stage.statistics: {unknown}; expected some of {sorted(STATISTICS)}")
     rows, lines, metrics = [], [], {}
-    for pair in options.get("comparisons") or []:
+    for pair in options.comparisons:
         a, b = (str(m) for m in pair)
         missing = [m for m in (a, b) if m not in rewards]
         if missing:
             raise ConfigError(
                 f"two_stage.comparisons: {missing} not among the models {sorted(rewards)}"
             )
-        shared, reason = paired_resamples(rewards[a], rewards[b], count)
+        shared, reason = paired_resamples(rewards[a], rewards[b], options.resamples)
         if reason is not None:
             log.warning("two-stage %s vs %s on %s: %s", a, b, split, reason)
             lines.append(f"- {a} vs {b}: no two-stage interval: {reason}.")
@@ -184,15 +212,15 @@ def two_stage_report(
                 split,
                 shared,
                 run_dir,
-                int(options.get("batch_scenarios", 4000)),
+                options.batch_scenarios,
             )
             for m in (a, b)
         }
         intervals = two_stage_intervals(
             resampled[a] - resampled[b],
             mee[a] - mee[b],
-            statistics,
-            confidence=confidence,
+            options.statistics,
+            confidence=options.confidence,
             seed=seed,
         )
         for statistic, stats in intervals.items():

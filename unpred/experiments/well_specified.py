@@ -3,7 +3,7 @@
 The synthetic world's drivers follow IDM, which the reward family describes only loosely, so
 a failure of :mod:`unpred.experiments.known_answer` cannot tell a pipeline that misses a
 planted effect from an effect the model cannot express. Here the truth is in the model class.
-On a training run's own scenes, with z from one of the run's z sources (``--z``: the
+On a training run's own scenes, with z from one of the run's z sources (``z``: the
 generator's erratic labels, ``labels`` of ``experiment=known_answer``, by default; ``observed``
 for the predictor's own z, the whole pipeline but the drivers), every ego's actions are
 replaced by one draw from the Laplace model N(u*, (-H(theta*; u*))^-1) of a known reward
@@ -20,7 +20,7 @@ their z stays valid. Then, as the pipeline does:
    by MEE, with the paired interval (weights fixed) and the two-stage intervals of the mean
    and the median difference (:mod:`unpred.evaluation.two_stage_intervals`, from the linearised
    bootstrap of every fit over the same resamples); the check decides on the median's
-   (``--statistic``).
+   (``statistic``).
 
 With planted weights the z reward should beat both; with both at 0 it should not beat the
 placebo. It may still beat the baseline then: two extra features can absorb the baseline's
@@ -29,23 +29,29 @@ flexibility from z's information.
 Scenarios whose plan under theta* is not a strict maximum (H not negative definite) have no
 Laplace model and are left out (counted in the report).
 
-    python -m unpred.experiments.well_specified RUN_DIR [--z labels] [--theta-pz 3.0] \\
-        [--theta-fz 0.0] [--c-p C] [--c-f C] [--resamples 100] [--statistic median] \\
-        [--seed 0] [--out report.md]
+    python -m unpred.experiments.well_specified run_dir=RUN_DIR [z=labels] [theta_pz=3.0] \\
+        [theta_fz=0.0] [c_p=C] [c_f=C] [resamples=100] [statistic=median] [seed=0] \\
+        [out=report.md]
 
-Exit status 0 when the check passes, 1 when it fails, 2 on bad input.
+``c_p`` and ``c_f`` replace the run's feature hyperparameters of that name (only phi_pz and
+phi_fz read them, so theta*'s baseline weights keep their meaning). Exit status 0 when the
+check passes, 1 when it fails, 2 on bad input (one line on stderr naming the key or file). The
+keys and their defaults are :class:`WellSpecifiedConfig` (``--cfg job`` prints them); Hydra's
+own files go to ``RUN_DIR/well_specified/<date_time>`` (conf/well_specified.yaml).
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import sys
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+import hydra
 import torch
+from hydra.core.config_store import ConfigStore
+from omegaconf import MISSING, DictConfig
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.evaluation.metrics import mean_euclidean_error
@@ -64,12 +70,37 @@ from unpred.reward.dynamics import rollout
 from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES
 from unpred.reward.linear import LinearReward
 from unpred.unpredictability.sources import placebo_rng, shuffled_z
+from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
 from unpred.utils.errors import DataError
+from unpred.utils.hydra_app import run_app
+from unpred.utils.options import build
 
 log = logging.getLogger(__name__)
 
 Z_ONLY_FEATURE_KEYS = ("c_p", "c_f", "eps_gap2")
 """Feature hyperparameters that only phi_pz and phi_fz read."""
+
+CONFIG_NAME = "well_specified"
+"""The command's config, conf/well_specified.yaml."""
+
+
+@dataclass
+class WellSpecifiedConfig:
+    """The keys of ``python -m unpred.experiments.well_specified`` (its config's schema)."""
+
+    run_dir: str = MISSING  # a run of train.py (experiment=known_answer for z=labels)
+    theta_pz: float = 3.0  # planted weight of phi_pz in theta*
+    theta_fz: float = 0.0  # planted weight of phi_fz in theta*
+    z: str = "labels"  # the run's z source: labels, observed, ...
+    statistic: str = "median"  # of the two-stage interval that decides: median or mean
+    c_p: float | None = None  # replaces the run's c_p (null: the run's)
+    c_f: float | None = None  # replaces the run's c_f (null: the run's)
+    resamples: int = 100  # linearised-bootstrap resamples of every fit (two-stage intervals)
+    seed: int = 0  # of the Laplace draws, the placebo's shuffle and the resamples
+    out: str | None = None  # also write the report to this file
+
+
+ConfigStore.instance().store(name=f"{CONFIG_NAME}_schema", node=WellSpecifiedConfig)
 
 
 def with_ego_actions(scenes: ScenarioBatch, actions: torch.Tensor) -> ScenarioBatch:
@@ -179,7 +210,7 @@ def check(
     planted = torch.tensor([theta_pz, theta_fz], dtype=torch.float64)
     theta_star = torch.cat([stages.rewards["baseline"].reward.theta, planted])
     star = LinearReward(theta_star, FEATURE_NAMES, config, fit_normaliser(scenes["train"], config))
-    planner = PlannerConfig.from_mapping(cfg["planner"])
+    planner = build(PlannerConfig, cfg["planner"], "planner")
     generator = torch.Generator().manual_seed(seed)
     drawn, counts = {}, {}
     for split in ("train", "test"):
@@ -189,7 +220,7 @@ def check(
     # theta*'s normaliser, not one refitted on the draws: the learned weights are then in
     # theta*'s units and can be compared with it.
     normaliser = star.normaliser
-    irl_config = IRLConfig.from_mapping(cfg["irl"])
+    irl_config = build(IRLConfig, cfg["irl"], "irl")
     # The placebo reads the same z series shuffled across neighbours and scenarios: it has
     # the aware reward's flexibility without its information (the paper's caveat).
     rng = placebo_rng(seed, "well_specified", z)
@@ -296,41 +327,39 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("run_dir", type=Path, help="a run of train.py experiment=known_answer")
-    parser.add_argument("--theta-pz", type=float, default=3.0, help="planted weight of phi_pz")
-    parser.add_argument("--theta-fz", type=float, default=0.0, help="planted weight of phi_fz")
-    parser.add_argument("--z", default="labels", help="the run's z source: labels, observed, ...")
-    parser.add_argument("--statistic", choices=sorted(STATISTICS), default="median")
-    parser.add_argument("--c-p", type=float, default=None, help="override the run's c_p")
-    parser.add_argument("--c-f", type=float, default=None, help="override the run's c_f")
-    parser.add_argument("--resamples", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=None, help="also write the report here")
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    torch.set_num_threads(1)
+def well_specified_check(options: WellSpecifiedConfig) -> int:
+    """Run the check the command line asks for; its exit status (0 passed, 1 failed, 2 bad
+    input: see :func:`unpred.experiments.known_answer.run_check`)."""
+    feature_overrides = {
+        key: value
+        for key, value in (("c_p", options.c_p), ("c_f", options.c_f))
+        if value is not None
+    }
 
     def run() -> tuple[bool, str]:
         passed, text, _ = check(
-            args.run_dir,
-            args.theta_pz,
-            args.theta_fz,
-            args.resamples,
-            args.seed,
-            z=args.z,
-            statistic=args.statistic,
-            feature_overrides={
-                key: value
-                for key, value in (("c_p", args.c_p), ("c_f", args.c_f))
-                if value is not None
-            },
+            Path(options.run_dir),
+            options.theta_pz,
+            options.theta_fz,
+            options.resamples,
+            options.seed,
+            z=options.z,
+            statistic=options.statistic,
+            feature_overrides=feature_overrides,
         )
         return passed, text
 
-    return run_check(run, args.out)
+    return run_check(run, None if options.out is None else Path(options.out))
+
+
+@hydra.main(config_path=CONF_DIR, config_name=CONFIG_NAME, version_base="1.3")
+@exits_cleanly
+def main(cfg: DictConfig) -> None:
+    """The command: exits 0 when the check passes, 1 when it fails, 2 on bad input."""
+    options = build(WellSpecifiedConfig, to_plain(cfg), CONFIG_NAME)
+    torch.set_num_threads(1)
+    sys.exit(well_specified_check(options))
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_app(main))

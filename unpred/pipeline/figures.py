@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,6 +14,27 @@ from unpred.evaluation.plots import animate_scenario, plot_snapshot, plot_state_
 from unpred.pipeline.results import grouped
 from unpred.pipeline.stages import Plans
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
+
+
+@dataclass(frozen=True)
+class FiguresConfig:
+    """The figures of an evaluation (``figures`` of evaluate.py).
+
+    - split: the split drawn
+    - scenarios: snapshots of this many scenarios, those with the most unpredictable neighbours
+    - indices: ... and of these scenario indices of the split
+    - snapshot_times_s: the times of the snapshots in each scenario
+    - animate: a GIF of the first chosen scenario
+    - models: the plans drawn in snapshots and the GIF (the state bands show every model)
+    """
+
+    split: str = "test"
+    scenarios: int = 3
+    indices: list[int] = field(default_factory=list)
+    snapshot_times_s: list[float] = field(default_factory=lambda: [1.0, 3.0, 5.0])
+    animate: bool = True
+    models: list[str] = field(default_factory=lambda: ["baseline", "unpredictability"])
 
 
 def chosen_scenarios(scenes: ScenarioBatch, count: int, extra: list[int]) -> list[int]:
@@ -41,15 +63,19 @@ def drawn_plans(plans: Plans, models: list[str] | None) -> dict[str, torch.Tenso
 
 
 def write_figures(
-    scenes: ScenarioBatch, plans: Plans, out_dir: Path, cfg: dict[str, Any], writer=None
+    scenes: ScenarioBatch,
+    plans: Plans,
+    out_dir: Path,
+    cfg: FiguresConfig | dict[str, Any],
+    writer=None,
 ) -> list[Path]:
-    """Snapshots and the animation of ``cfg['models']``' plans; state bands of every model."""
-
+    """Snapshots and the animation of ``cfg.models``' plans; state bands of every model."""
+    cfg = build(FiguresConfig, cfg, "figures")
     written = []
     k = scenes.horizon
-    steps = [min(k, max(0, round(t / DT))) for t in cfg["snapshot_times_s"]]
-    drawn = drawn_plans(plans, cfg.get("models"))
-    indices = chosen_scenarios(scenes, int(cfg["scenarios"]), list(cfg.get("indices") or []))
+    steps = [min(k, max(0, round(t / DT))) for t in cfg.snapshot_times_s]
+    drawn = drawn_plans(plans, cfg.models)
+    indices = chosen_scenarios(scenes, cfg.scenarios, list(cfg.indices))
     for index in indices:
         for step in steps:
             fig = plot_snapshot(scenes, index, drawn, step)
@@ -71,7 +97,7 @@ def write_figures(
         if writer is not None:
             writer.add_figure(f"state_bands/{label}", fig, close=False)
         written.append(save_figure(fig, out_dir / f"state_bands_{label.replace(' ', '_')}.png"))
-    if cfg.get("animate") and indices:
+    if cfg.animate and indices:
         written.append(
             animate_scenario(scenes, indices[0], drawn, out_dir / f"scenario_{indices[0]:04d}.gif")
         )

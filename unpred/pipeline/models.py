@@ -1,4 +1,4 @@
-"""The reward models a run learns and compares (``reward.models`` of the config).
+"""The reward models a run learns and compares (``reward`` of the config, :class:`RewardConfig`).
 
 Each model names its features and the source of the z its unpredictability features read
 (:mod:`unpred.unpredictability.sources`)::
@@ -8,25 +8,47 @@ Each model names its features and the source of the z its unpredictability featu
       unpredictability: {features: [..., phi_pz, phi_fz], z: observed}
       placebo_shuffled: {features: [..., phi_pz, phi_fz], z: shuffled}
 
-A bare list of features is a model with ``z: observed``; a null entry leaves the model out.
-``baseline`` and ``unpredictability`` are the paper's theta_w and theta_w+ and must be
-present; every other model is a control compared against both.
+A null entry leaves the model out. ``baseline`` and ``unpredictability`` are the paper's
+theta_w and theta_w+ and must be present; every other model is a control compared against both.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from unpred.reward.features import feature_indices
 from unpred.unpredictability.sources import OBSERVED, check_source
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 BASELINE, AWARE = "baseline", "unpredictability"
 """The two models of the paper's comparison: MEE_w and MEE_w+."""
 
 Z_FEATURES = ("phi_pz", "phi_fz")
+
+
+@dataclass
+class RewardModel:
+    """One entry of ``reward.models``: the features (names of
+    :data:`unpred.reward.features.FEATURE_NAMES`) and the z source their phi_pz / phi_fz read."""
+
+    features: list[str]
+    z: str = OBSERVED
+
+
+@dataclass
+class RewardConfig:
+    """The rewards learned and compared (``reward``; conf/reward/).
+
+    - models: name -> :class:`RewardModel`, or null to leave a model of the defaults out
+    - label_z_m: the z (m) the ``labels`` source gives a neighbour the synthetic generator made
+      erratic (0 for the others)
+    """
+
+    models: dict[str, RewardModel | None] = field(default_factory=dict)
+    label_z_m: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -49,24 +71,15 @@ class ModelSpec:
 
 def model_specs(cfg: Mapping[str, Any]) -> dict[str, ModelSpec]:
     """Name -> ModelSpec of ``cfg['reward']['models']``, in config order, checked."""
-    models = cfg["reward"]["models"]
-    if not isinstance(models, Mapping):
-        raise ConfigError("reward.models must map model names to their features")
+    reward = build(RewardConfig, cfg["reward"], "reward")
     specs = {}
-    for name, value in models.items():
-        where = f"reward.models.{name}"
-        if value is None:
+    for name, model in reward.models.items():
+        if model is None:
             continue  # `reward.models.<name>: null` leaves a model of the defaults out
-        if isinstance(value, Mapping):
-            unknown = set(value) - {"features", "z"}
-            if unknown or "features" not in value:
-                raise ConfigError(f"{where}: expected keys features and z, got {sorted(value)}")
-            features, source = value["features"], value.get("z", OBSERVED)
-        else:
-            features, source = value, OBSERVED
-        features = tuple(str(f) for f in features)
+        where = f"reward.models.{name}"
+        features = tuple(str(f) for f in model.features)
         feature_indices(features)  # unknown names fail here, before any work
-        specs[str(name)] = ModelSpec(str(name), features, check_source(str(source), f"{where}.z"))
+        specs[str(name)] = ModelSpec(str(name), features, check_source(model.z, f"{where}.z"))
     for needed in (BASELINE, AWARE):
         if needed not in specs:
             raise ConfigError(f"reward.models must define {needed!r} (has {sorted(specs)})")

@@ -4,6 +4,7 @@ comparisons of every reward."""
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 from unpred.evaluation.statistics import comparison_table, format_comparisons_markdown, verdict
@@ -15,10 +16,27 @@ from unpred.irl.uncertainty import (
     weight_table,
 )
 from unpred.pipeline.models import AWARE, BASELINE
-from unpred.pipeline.stages import FittedReward
+from unpred.pipeline.stages import FittedReward, IRLBootstrapConfig
 from unpred.utils.artefacts import atomic_write_text
+from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger("unpred")
+
+
+@dataclass(frozen=True)
+class StatisticsConfig:
+    """The paired comparisons of the results tables (``statistics`` of evaluate.py): MEE
+    differences per trajectory, bootstrapped over trajectories, and the Wilcoxon test."""
+
+    n_resamples: int = 10000
+    confidence: float = 0.95
+
+    def __post_init__(self) -> None:
+        if self.n_resamples < 1:
+            raise ConfigError(f"statistics.n_resamples must be >= 1, got {self.n_resamples}")
+        if not 0.0 < self.confidence < 1.0:
+            raise ConfigError(f"statistics.confidence must be in (0, 1), got {self.confidence}")
 
 
 def write_weights(rewards: dict[str, FittedReward], results_dir: Path, cfg) -> dict[str, float]:
@@ -28,7 +46,7 @@ def write_weights(rewards: dict[str, FittedReward], results_dir: Path, cfg) -> d
     """
     import pandas as pd
 
-    confidence = float((cfg.get("irl_bootstrap") or {}).get("confidence", 0.95))
+    confidence = build(IRLBootstrapConfig, cfg.get("irl_bootstrap"), "irl_bootstrap").confidence
     tables, frames, metrics = {}, [], {}
     for name, fitted in rewards.items():
         result = IRLResult(**fitted.result)
@@ -62,15 +80,15 @@ def write_paired(
     ``{split}/{a}_vs_{b}/*`` for the others) and the verdict text.
     """
 
-    stats = eval_cfg["statistics"]
+    stats = build(StatisticsConfig, eval_cfg.get("statistics"), "statistics")
     extra = models[2:]
     comparisons = [(BASELINE, AWARE)]
     comparisons += [(BASELINE, c) for c in extra] + [(c, AWARE) for c in extra]
     df = comparison_table(
         per_dataset,
         comparisons,
-        n_resamples=int(stats["n_resamples"]),
-        confidence=float(stats["confidence"]),
+        n_resamples=stats.n_resamples,
+        confidence=stats.confidence,
         seed=int(cfg["seed"]),
     )
     verdicts = [verdict(df, BASELINE, AWARE)] + [verdict(df, c, AWARE) for c in extra]

@@ -1,4 +1,4 @@
-"""The pipeline's stages (SPEC 1): data -> predictor -> z -> IRL -> plans.
+"""The pipeline's stages (docs/method/pipeline.md): data -> predictor -> z -> IRL -> plans.
 
 Each function takes the resolved run config (a plain dict), does its work or reuses what the
 run folder already holds (:mod:`unpred.pipeline.cache`), and returns what the next stage
@@ -22,7 +22,7 @@ needs together with its fingerprint. Run-folder layout::
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +40,7 @@ from unpred.irl.uncertainty import (
     used_demonstrations,
 )
 from unpred.pipeline.cache import read_json_artefact, record, write_json_artefact
-from unpred.pipeline.models import model_specs
+from unpred.pipeline.models import RewardConfig, model_specs
 from unpred.planning.planner import PlannerConfig, plan
 from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.samples import TrackIndex
@@ -68,6 +68,7 @@ from unpred.utils.artefacts import (
 )
 from unpred.utils.devices import resolve_device
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger("unpred.pipeline")
 
@@ -126,21 +127,20 @@ def z_stage(
     ``measure`` overrides ``predictor.z.measure`` (the sigma source); its scenarios are kept
     in ``z/<measure>/``.
     """
-    zcfg = dict(cfg["predictor"]["z"])
+    config = build(ZConfig, cfg["predictor"]["z"], "predictor.z")
     out_dir = run_dir / "z"
-    if measure is not None and measure != zcfg.get("measure", "error"):
-        zcfg["measure"] = measure
+    if measure is not None and measure != config.measure:
+        config = replace(config, measure=measure)
         out_dir = out_dir / measure
     fp = fingerprint(
-        {k: v for k, v in zcfg.items() if k not in _Z_RUNTIME_KEYS},
+        {k: v for k, v in asdict(config).items() if k not in _Z_RUNTIME_KEYS},
         parents=[prepared.fingerprint, file_digest(checkpoint)],
     )
     paths = {split: out_dir / f"scenarios-{split}.pt" for split in SPLITS}
     if all(stored_fingerprint(p) == fp for p in paths.values()):
-        record(_z_label(zcfg), "reused", out_dir)
+        record(_z_label(config), "reused", out_dir)
         return ScenarioSets({s: ScenarioBatch.load(p, fp)[0] for s, p in paths.items()}, fp)
 
-    config = ZConfig.from_dict(zcfg)
     model = load_predictor(checkpoint, map_location=config.torch_device())
     index = TrackIndex(prepared.load_tracks())
     splits, reports = {}, {}
@@ -154,12 +154,12 @@ def z_stage(
         splits[split] = scenes
     # Queries, de-duplication and the neighbours without a full history (z = 0), per split.
     write_json_artefact(out_dir / "report.json", fp, {"splits": reports})
-    record(_z_label(zcfg), "computed", out_dir)
+    record(_z_label(config), "computed", out_dir)
     return ScenarioSets(splits, fp)
 
 
-def _z_label(zcfg: dict[str, Any]) -> str:
-    return "z" if zcfg.get("measure", "error") == "error" else f"z/{zcfg['measure']}"
+def _z_label(config: ZConfig) -> str:
+    return "z" if config.measure == "error" else f"z/{config.measure}"
 
 
 def scenario_sources(
@@ -186,7 +186,7 @@ def scenario_sources(
             out[source] = z_stage(cfg, prepared, checkpoint, run_dir, measure="sigma")
             continue
         if source == LABELS:
-            value = float(cfg["reward"].get("label_z_m", 0.2))
+            value = build(RewardConfig, cfg["reward"], "reward").label_z_m
             erratic = erratic_labels(cfg["data"]["root"], cfg["data"]["periods"])
             zs = {split: labelled_z(s, erratic, value) for split, s in observed.splits.items()}
             out[source] = _derived(observed, {"z": source, "value": value}, zs)
@@ -211,6 +211,34 @@ def _derived(
 # --- IRL -----------------------------------------------------------------------------------
 
 
+BOOTSTRAP_METHODS = ("linearised", "refit")
+
+
+@dataclass(frozen=True)
+class IRLBootstrapConfig:
+    """The bootstrap of theta over the demonstrations (``irl_bootstrap``): results/weights.md.
+
+    - method: ``linearised``, one Newton step per resample (seconds in all), or ``refit``, a
+      full IRL fit per resample (about 1 min each at p = 7 on one CPU thread)
+    - resamples: 0 gives the observed-information (Wald) intervals only
+    - confidence: of the intervals
+    """
+
+    method: str = "linearised"
+    resamples: int = 2000
+    confidence: float = 0.95
+
+    def __post_init__(self) -> None:
+        if self.method not in BOOTSTRAP_METHODS:
+            raise ConfigError(
+                f"irl_bootstrap.method={self.method!r}; expected one of {BOOTSTRAP_METHODS}"
+            )
+        if self.resamples < 0:
+            raise ConfigError(f"irl_bootstrap.resamples must be >= 0, got {self.resamples}")
+        if not 0.0 < self.confidence < 1.0:
+            raise ConfigError(f"irl_bootstrap.confidence must be in (0, 1), got {self.confidence}")
+
+
 @dataclass
 class FittedReward:
     """A learned reward and where it came from."""
@@ -223,12 +251,12 @@ class FittedReward:
 
 
 def feature_config(cfg: dict[str, Any]) -> FeatureConfig:
-    values = {k: v for k, v in cfg["features"].items() if k != "_target_"}
-    return FeatureConfig.from_dict(values)
+    return build(FeatureConfig, cfg["features"], "features")
 
 
 def fit_normaliser(train: ScenarioBatch, config: FeatureConfig) -> FeatureNormaliser:
-    """Min-max over all steps of the training demonstrations (SPEC 5), all seven features."""
+    """Min-max over all steps of the training demonstrations (docs/method/features.md), all seven
+    features."""
     states = rollout(train.ego_states[:, 0], train.ego_actions)
     return FeatureNormaliser.fit(compute_features(states, train.ego_actions, train, config))
 
@@ -278,7 +306,9 @@ def irl_stage(
                 for feature, value in zip(features, entry["theta"], strict=True):
                     writer.add_scalar(f"irl/{name}/theta/{feature}", value, step)
 
-        result = fit_irl(G, Hs, IRLConfig.from_mapping(cfg["irl"]), features, on_iteration)
+        irl_values = {k: v for k, v in cfg["irl"].items() if k != "_target_"}
+        irl_config = build(IRLConfig, irl_values, "irl")
+        result = fit_irl(G, Hs, irl_config, features, on_iteration)
         bar.close()
         log.info("IRL %s: %s; theta = %s", name, result.message, result.theta)
         if result.status in ("unbounded_in_scale", "no_demonstrations"):
@@ -305,13 +335,12 @@ def _bootstrap(
     (recomputing the derivatives when the IRL itself was reused).
     """
 
-    options = dict(cfg.get("irl_bootstrap") or {})
-    method, resamples = options.get("method", "linearised"), int(options.get("resamples", 0))
-    if resamples == 0 or fitted.result["status"] not in ACCEPTED_STATUSES:
+    options = build(IRLBootstrapConfig, cfg.get("irl_bootstrap"), "irl_bootstrap")
+    if options.resamples == 0 or fitted.result["status"] not in ACCEPTED_STATUSES:
         return None
-    if method not in ("linearised", "refit"):
-        raise ConfigError(f"irl_bootstrap.method={method!r}; expected linearised or refit")
-    fp = fingerprint({"bootstrap": options, "seed": int(cfg["seed"])}, parents=[fitted.fingerprint])
+    fp = fingerprint(
+        {"bootstrap": asdict(options), "seed": int(cfg["seed"])}, parents=[fitted.fingerprint]
+    )
     path = run_dir / "irl" / f"{fitted.name}-bootstrap.json"
     cached = read_json_artefact(path, fp)
     if cached is not None:
@@ -326,15 +355,14 @@ def _bootstrap(
     G, Hs = derivatives
     result = IRLResult(**fitted.result)
     common = dict(
-        n_resamples=resamples,
-        seed=int(cfg["seed"]),
-        confidence=float(options.get("confidence", 0.95)),
+        n_resamples=options.resamples, seed=int(cfg["seed"]), confidence=options.confidence
     )
-    if method == "linearised":
+    if options.method == "linearised":
         boot = linearised_bootstrap(G, Hs, result, **common)
     else:
         G, Hs = used_demonstrations(G, Hs, result)
-        irl_config = IRLConfig.from_mapping(cfg["irl"])
+        irl_values = {k: v for k, v in cfg["irl"].items() if k != "_target_"}
+        irl_config = build(IRLConfig, irl_values, "irl")
         boot = bootstrap_theta(G, Hs, irl_config, result.feature_names, result.theta, **common)
     out = boot.to_dict()
     write_json_artefact(path, fp, {"bootstrap": out})
@@ -382,9 +410,9 @@ def _model_plans(
 ) -> dict[str, torch.Tensor]:
     """states (N, K+1, 3), actions (N, K, 2), converged (N,) of one model on one split."""
 
-    planner_cfg = {k: v for k, v in cfg["planner"].items() if k != "_target_"}
+    planner = build(PlannerConfig, cfg["planner"], "planner")
     fp = fingerprint(
-        {"planner": planner_cfg, "split": split},
+        {"planner": asdict(planner), "split": split},
         parents=[scenes.fingerprint, fitted.fingerprint],
     )
     path = run_dir / "plans" / f"{fitted.name}-{split}.pt"
@@ -396,7 +424,7 @@ def _model_plans(
     batch = scenes[split].to(torch_device(cfg))
     if len(batch):
         # theta and the normaliser follow the actions' device inside the reward.
-        out = plan(batch, fitted.reward, PlannerConfig.from_mapping(planner_cfg))
+        out = plan(batch, fitted.reward, planner)
         n_bad = int((~out.converged).sum())
         if n_bad:
             log.warning(

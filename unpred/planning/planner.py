@@ -1,4 +1,5 @@
-"""Plan lane changes under a learned reward: argmax_u R(u) for every scenario at once (SPEC 7).
+"""Plan lane changes under a learned reward: argmax_u R(u) for every scenario at once
+(docs/method/planner.md).
 
 Notation: N scenarios, K steps, state x = (x, y, psi) [3], action u = (v, omega) [2]. For each
 scenario, from its x_0 and with its neighbours replayed as recorded,
@@ -14,7 +15,8 @@ positions through a double sum) are finished by damped Newton with the exact Hes
 (``polish_iter``); ``PlanResult.polished`` says which.
 
 Starts (``PlannerConfig.starts``), all neutral (none uses the human's actions after u_0):
-- "initial_speed": v = the ego's initial speed ``scene.ego_actions[:, 0, 0]``, omega = 0 (SPEC 7)
+- "initial_speed": v = the ego's initial speed ``scene.ego_actions[:, 0, 0]``, omega = 0
+(docs/method/planner.md)
 - "desired_speed": v = ``scene.desired_speed``, the neighbours' mean speed, omega = 0
 - "target_lane_speed": v = mean recorded speed of the target-lane neighbours over the window
   (the desired speed where the target lane is empty), omega = 0
@@ -25,9 +27,8 @@ with the best reward among those that converged (the best reward overall if none
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import torch
 from torch import Tensor
@@ -43,7 +44,6 @@ from unpred.planning.optimisers import (
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import StepContext, feature_indices, features_at, step_context
 from unpred.reward.linear import LinearReward
-from unpred.utils.devices import known_keys
 from unpred.utils.errors import ConfigError
 
 log = logging.getLogger(__name__)
@@ -107,29 +107,21 @@ class PlannerConfig:
     def __post_init__(self) -> None:
         object.__setattr__(self, "starts", tuple(self.starts))
         if self.method not in METHODS:
-            raise ConfigError(f"planner method must be one of {METHODS}, got {self.method!r}")
+            raise ConfigError(f"planner.method must be one of {METHODS}, got {self.method!r}")
         if self.line_search not in LINE_SEARCHES:
             raise ConfigError(
-                f"planner line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}"
+                f"planner.line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}"
             )
         unknown = [s for s in self.starts if s not in STARTS]
         if unknown or not self.starts or len(set(self.starts)) != len(self.starts):
             raise ConfigError(
-                f"planner starts must be distinct names from {sorted(STARTS)}, got {self.starts}"
+                f"planner.starts must be distinct names from {sorted(STARTS)}, got {self.starts}"
             )
-        if self.chunk_size < 0 or self.max_iter < 1 or self.polish_iter < 0:
-            raise ConfigError(
-                "planner needs chunk_size >= 0, max_iter >= 1 and polish_iter >= 0, got "
-                f"{self.chunk_size}, {self.max_iter}, {self.polish_iter}"
-            )
+        for name, least in (("chunk_size", 0), ("max_iter", 1), ("polish_iter", 0)):
+            if getattr(self, name) < least:
+                raise ConfigError(f"planner.{name} must be >= {least}, got {getattr(self, name)}")
         if not self.grad_tol > 0:
-            raise ConfigError(f"planner grad_tol must be > 0, got {self.grad_tol}")
-
-    @classmethod
-    def from_mapping(cls, values: Mapping[str, Any] | None) -> PlannerConfig:
-        """From the ``planner`` config section (``_target_`` ignored, unknown keys refused)."""
-        items = {k: v for k, v in (values or {}).items() if k != "_target_"}
-        return cls(**known_keys(cls, items, "planner"))
+            raise ConfigError(f"planner.grad_tol must be > 0, got {self.grad_tol}")
 
 
 @dataclass

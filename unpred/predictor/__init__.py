@@ -1,4 +1,5 @@
-"""CS-LSTM trajectory predictor (SPEC 3): network, samples, Lightning wrapper, checkpoints.
+"""CS-LSTM trajectory predictor (docs/method/predictor.md): network, samples, Lightning wrapper,
+checkpoints.
 
 - :mod:`unpred.predictor.cslstm`: the plain ``nn.Module``
 - :mod:`unpred.predictor.samples`: samples, grids and batches from the canonical tracks table

@@ -10,6 +10,7 @@ config is refused with both values named, rather than silently fed other inputs.
 from __future__ import annotations
 
 import logging
+import pickle
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -19,6 +20,7 @@ import torch
 from unpred.predictor.lit import LitPredictor
 from unpred.predictor.samples import SamplingConfig
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger(__name__)
 
@@ -30,10 +32,13 @@ def load_predictor(path: str | Path, map_location: str | torch.device = "cpu") -
         raise ConfigError(f"predictor.checkpoint={str(path)!r}: no such file")
     try:
         lit = LitPredictor.load_from_checkpoint(path, map_location=map_location, weights_only=True)
-    except (RuntimeError, KeyError, EOFError, ValueError) as err:
+    except (pickle.UnpicklingError, RuntimeError, KeyError, EOFError, ValueError) as err:
+        # torch's own message for a file it cannot read suggests weights_only=False, which
+        # would run whatever code the file holds: name the file and what it should be instead.
         raise ConfigError(
-            f"predictor.checkpoint={str(path)!r}: not a predictor checkpoint ({err})"
-        ) from err
+            f"predictor.checkpoint={str(path)!r}: not a predictor checkpoint (a Lightning "
+            f".ckpt written by train.py, {type(err).__name__})"
+        ) from None
     lit.eval()
     return lit
 
@@ -47,7 +52,7 @@ def check_compatible(
     only the model keys that fix the input/output meaning (grid, horizon, manoeuvres) are
     compared, so layer sizes need not be repeated to reuse a checkpoint.
     """
-    wanted = SamplingConfig.from_dict(sampling).to_dict()
+    wanted = build(SamplingConfig, sampling, "predictor.sampling").to_dict()
     stored = lit.sampling.to_dict()
     for key, value in wanted.items():
         if stored[key] != value:

@@ -26,46 +26,50 @@ the reference parametrisation.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import torch
 from torch import nn
 
-from unpred.utils.devices import known_keys
 from unpred.utils.errors import ConfigError
 
 
 @dataclass(frozen=True)
-class CSLSTMConfig:
-    """Layer sizes (defaults: the reference architecture of SPEC 3)."""
+class CSLSTMArchitecture:
+    """Layer sizes and variant switches (``predictor.model``; defaults: the reference
+    architecture of docs/method/predictor.md)."""
 
-    input_embedding: int = 32  # Linear(2, .) on each history point
+    input_embedding: int = 32  # Linear(2, .) + LeakyReLU(0.1) on each history point
     encoder_size: int = 64  # shared history encoder LSTM
     dyn_embedding: int = 32  # Linear(encoder_size, .) on the target's encoding
-    soc_conv: int = 64  # Conv2d(encoder_size, ., 3)
-    conv_3x1: int = 16  # Conv2d(soc_conv, ., (3, 1))
+    soc_conv: int = 64  # Conv2d(encoder_size, ., 3) on the (encoder_size, 13, 3) social tensor
+    conv_3x1: int = 16  # Conv2d(soc_conv, ., (3, 1)), then MaxPool((2, 1))
     decoder_size: int = 128  # decoder LSTM
-    grid_lanes: int = 3  # left, own, right lane
-    grid_cells: int = 13  # longitudinal cells
-    future_len: int = 25  # decoded points
     use_maneuvers: bool = True  # False: the manoeuvre-free variant
-    cv_residual: bool = True  # means are offsets from constant velocity (False: reference)
+    cv_residual: bool = True  # means are offsets from constant velocity (False: reference;
+    # needed to learn within a CPU budget, see the module docstring)
     num_lat: int = 3  # keep, left, right
     num_lon: int = 2  # normal, brake
 
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> CSLSTMConfig:
-        config = cls(**known_keys(cls, values, "predictor.model"))
-        if config.grid_lanes != 3:
+
+@dataclass(frozen=True)
+class CSLSTMConfig(CSLSTMArchitecture):
+    """The architecture plus the input and output sizes, which the sampling fixes
+    (:meth:`unpred.predictor.samples.SamplingConfig` grid and horizon)."""
+
+    grid_lanes: int = 3  # left, own, right lane
+    grid_cells: int = 13  # longitudinal cells
+    future_len: int = 25  # decoded points
+
+    def __post_init__(self) -> None:
+        if self.grid_lanes != 3:
             raise ConfigError(
-                f"predictor.model.grid_lanes={config.grid_lanes}: the 3-wide convolution of "
+                f"predictor.model.grid_lanes={self.grid_lanes}: the 3-wide convolution of "
                 "CS-LSTM needs exactly 3 lanes (left, own, right)"
             )
-        if config.grid_cells < 5:
-            raise ConfigError(f"predictor.model.grid_cells={config.grid_cells}: need at least 5")
-        return config
+        if self.grid_cells < 5:
+            raise ConfigError(f"predictor.model.grid_cells={self.grid_cells}: need at least 5")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -1,7 +1,7 @@
 """LightningDataModule of predictor samples from the canonical tracks table.
 
-The train/val/test samples follow the CS-LSTM split (``unpred.data.splits``: vehicle ids up to
-0.7 of the file's largest id are train, up to 0.8 validation, the rest test); see
+The train/val/test samples follow the CS-LSTM split (:class:`VehicleSplit`, applied by
+``unpred.data.splits``); see
 ``unpred.predictor.samples`` for what a sample is and why neighbours are visible across splits.
 
 Budget knobs (``predictor.data``): a sample every ``stride_frames`` frames of each vehicle and
@@ -11,9 +11,7 @@ at most ``max_samples[split]`` per split, drawn with the seed.
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
 
 import lightning.pytorch as pl
 import pandas as pd
@@ -28,30 +26,43 @@ from unpred.predictor.samples import (
     sample_rows,
     vehicle_split_array,
 )
-from unpred.utils.devices import known_keys
 from unpred.utils.errors import ConfigError
 
 log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class DataConfig:
-    """How many samples to draw and how to batch them."""
+class VehicleSplit:
+    """The CS-LSTM split of each period file by vehicle id (``preprocess.split``): ids up to
+    ``train`` x the file's largest id are train, up to ``val`` x it validation, the rest test."""
 
-    stride_frames: int = 10  # one sample per vehicle every this many frames
-    max_train_samples: int | None = None  # None: all
-    max_val_samples: int | None = None
-    max_test_samples: int | None = None
+    train: float = 0.7
+    val: float = 0.8
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.train <= self.val <= 1.0:
+            raise ConfigError(
+                f"preprocess.split: need 0 < train <= val <= 1, got train={self.train}, "
+                f"val={self.val}"
+            )
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How many samples to draw and how to batch them (``predictor.data``)."""
+
+    stride_frames: int = 10  # one sample per vehicle every this many frames (1 s of track)
+    max_train_samples: int | None = 20000  # drawn with the seed; None: all
+    max_val_samples: int | None = 4000
+    max_test_samples: int | None = 10000
     batch_size: int = 128
     eval_batch_size: int = 512  # validation/test batches (no gradients, so larger is cheaper)
-    num_workers: int = 0  # batches are built by vectorised indexing; workers rarely pay off
+    num_workers: int = 0  # batches are cheap vectorised gathers; workers cost a core
 
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> DataConfig:
-        config = cls(**known_keys(cls, values, "predictor.data"))
-        if config.batch_size < 1 or config.eval_batch_size < 1:
-            raise ConfigError(f"predictor.data: batch sizes must be >= 1, got {config}")
-        return config
+    def __post_init__(self) -> None:
+        for name in ("batch_size", "eval_batch_size", "stride_frames"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"predictor.data.{name} must be >= 1, got {getattr(self, name)}")
 
     def max_samples(self, split: str) -> int | None:
         return getattr(self, f"max_{split}_samples")
@@ -65,14 +76,14 @@ class PredictorDataModule(pl.LightningDataModule):
         tracks: pd.DataFrame,
         sampling: SamplingConfig,
         data: DataConfig,
-        split_fractions: tuple[float, float] = (0.7, 0.8),
+        split: VehicleSplit = VehicleSplit(),
         seed: int = 0,
     ) -> None:
         super().__init__()
         self.tracks = tracks
         self.sampling = sampling
         self.data = data
-        self.split_fractions = split_fractions
+        self.split = split
         self.seed = seed
         self.index: TrackIndex | None = None
         self.sets: dict[str, SampleSet] = {}
@@ -81,7 +92,7 @@ class PredictorDataModule(pl.LightningDataModule):
         if self.sets:
             return
         self.index = TrackIndex(self.tracks)
-        splits = vehicle_split_array(self.index, self.tracks, *self.split_fractions)
+        splits = vehicle_split_array(self.index, self.tracks, self.split.train, self.split.val)
         for i, split in enumerate(SPLITS):
             rows = sample_rows(
                 self.index,

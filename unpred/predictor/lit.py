@@ -6,13 +6,16 @@ two manoeuvre heads (NLL alone for the manoeuvre-free variant). Validation and t
 full mixture: RMSE of the most probable class's mean and the mixture NLL, beside constant
 velocity on the same samples (``unpred.predictor.accuracy``).
 
-The hyperparameters are plain dicts (``model``, ``sampling``, ``training``) and a fingerprint
-string, so a checkpoint loads with ``weights_only=True`` and needs no other argument.
+The hyperparameters are plain dicts (``model``, ``sampling``, ``training``: the config sections
+of :class:`CSLSTMArchitecture`, :class:`SamplingConfig`, :class:`TrainingConfig`) and a
+fingerprint string, so a checkpoint loads with ``weights_only=True`` and needs no other
+argument.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from typing import Any
 
 import lightning.pytorch as pl
@@ -31,14 +34,39 @@ from unpred.predictor.accuracy import (
 )
 from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
 from unpred.predictor.samples import PredictorBatch, SamplingConfig
+from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 matplotlib.use("Agg")
 from matplotlib import pyplot as plt  # noqa: E402  (the backend must be set first)
 
 log = logging.getLogger(__name__)
 
-TRAINING_DEFAULTS = {"pretrain_epochs": 5, "train_epochs": 3, "lr": 1e-3}
 FIGURE_SAMPLES = 6
+
+
+@dataclass(frozen=True)
+class TrainingConfig:
+    """The two-phase training (``predictor.training``)."""
+
+    pretrain_epochs: int = 5  # MSE on the means
+    train_epochs: int = 3  # NLL + manoeuvre cross-entropy
+    lr: float = 1.0e-3  # Adam
+    grad_clip: float = 10.0  # gradient-norm clip
+    seed: int = 0  # Lightning's seed_everything before training; also draws the samples
+
+    def __post_init__(self) -> None:
+        if self.pretrain_epochs < 0 or self.train_epochs < 0:
+            raise ConfigError(
+                "predictor.training: epochs must be >= 0, got "
+                f"pretrain_epochs={self.pretrain_epochs}, train_epochs={self.train_epochs}"
+            )
+        if not self.lr > 0:
+            raise ConfigError(f"predictor.training.lr must be > 0, got {self.lr}")
+
+    @property
+    def epochs(self) -> int:
+        return self.pretrain_epochs + self.train_epochs
 
 
 class LitPredictor(pl.LightningModule):
@@ -53,18 +81,19 @@ class LitPredictor(pl.LightningModule):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
-        self.sampling = SamplingConfig.from_dict(sampling or {})
-        arch = dict(model or {})
-        arch.setdefault("grid_lanes", self.sampling.grid_lanes)
-        arch.setdefault("grid_cells", self.sampling.grid_cells)
-        arch.setdefault("future_len", self.sampling.future_len)
-        self.model_config = CSLSTMConfig.from_dict(arch)
+        self.sampling = build(SamplingConfig, sampling, "predictor.sampling")
+        sizes = {
+            "grid_lanes": self.sampling.grid_lanes,
+            "grid_cells": self.sampling.grid_cells,
+            "future_len": self.sampling.future_len,
+        }
+        self.model_config = build(CSLSTMConfig, {**sizes, **(model or {})}, "predictor.model")
         if (self.model_config.grid_cells, self.model_config.future_len) != (
             self.sampling.grid_cells,
             self.sampling.future_len,
         ):
             raise ValueError("model grid/future sizes must match the sampling")
-        self.training_config = {**TRAINING_DEFAULTS, **(training or {})}
+        self.training_config = build(TrainingConfig, training, "predictor.training")
         self.model = CSLSTM(self.model_config)
         f, rate = self.sampling.future_len, self.sampling.rate_hz
         self.val_metrics = HorizonMetrics(f, rate)
@@ -74,7 +103,7 @@ class LitPredictor(pl.LightningModule):
     # --- helpers ---------------------------------------------------------------------------
     @property
     def pretraining(self) -> bool:
-        return self.current_epoch < int(self.training_config["pretrain_epochs"])
+        return self.current_epoch < self.training_config.pretrain_epochs
 
     def transfer_batch_to_device(
         self, batch: PredictorBatch, device: torch.device, dataloader_idx: int
@@ -146,7 +175,7 @@ class LitPredictor(pl.LightningModule):
         self.log_dict({f"{stage}/{k}": v.float() for k, v in values.items()}, sync_dist=False)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.parameters(), lr=float(self.training_config["lr"]))
+        return torch.optim.Adam(self.parameters(), lr=self.training_config.lr)
 
     # --- figure ---------------------------------------------------------------------------
     def _log_figure(self, batch: PredictorBatch) -> None:

@@ -1,4 +1,4 @@
-"""Predictor samples from the canonical tracks table (SPEC 3).
+"""Predictor samples from the canonical tracks table (docs/method/predictor.md).
 
 Notation: R rows of the tracks table, Q queries (a target vehicle at one frame), E neighbours
 of all queries together, T = 16 history points, F = 25 future points, s = 2 frames between
@@ -14,8 +14,9 @@ Two vehicles in one cell: the one nearer to the cell centre is kept.
 Histories are offsets from a reference point:
 - ``history_reference: own`` (default): every vehicle's history is relative to its own
   current position, so the encoding of a (vehicle, frame) history does not depend on which
-  target's grid it sits in and is computed once when many queries share it (SPEC 4); the
-  neighbour's place relative to the target is carried by its grid cell.
+  target's grid it sits in and is computed once when many queries share it
+  (docs/method/unpredictability.md); the neighbour's place relative to the target is carried by its
+  grid cell.
 - ``history_reference: target``: neighbours relative to the target's current position, as in
   the reference implementation; a neighbour's encoding is then specific to each target.
 Futures are always relative to the target's current position.
@@ -29,7 +30,6 @@ never a training target, although its neighbours may be.
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -39,7 +39,6 @@ import torch
 
 from unpred.data.splits import vehicle_splits
 from unpred.data.tracks import DT
-from unpred.utils.devices import known_keys
 from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
@@ -64,13 +63,7 @@ class SamplingConfig:
     lateral_window_s: float = 4.0  # lane label this far ahead/behind gives the lateral manoeuvre
     brake_ratio: float = 0.8  # "brake" when future mean speed < ratio * past mean speed
 
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any]) -> SamplingConfig:
-        config = cls(**known_keys(cls, values, "predictor.sampling"))
-        config.validate()
-        return config
-
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         if self.history_reference not in HISTORY_REFERENCES:
             raise ConfigError(
                 f"predictor.sampling.history_reference={self.history_reference!r}; "

@@ -4,14 +4,17 @@
 - ``predictor.checkpoint=PATH``: that file, after checking its grid and sampling against the
   config; nothing is trained or evaluated;
 - else, when ``run_dir/predictor/predictor.json`` records a finished run with the same
-  fingerprint (config of the predictor and content of the tracks), its best checkpoint;
+  fingerprint (:func:`predictor_fingerprint`: the predictor's config, the vehicle split, the
+  trainer and the content of the tracks), its best checkpoint;
 - else it trains: ``seed_everything(seed)``, ``pretrain_epochs`` of MSE then ``train_epochs``
-  of NLL + manoeuvre cross-entropy, ModelCheckpoint (best by ``val/nll`` and ``last.ckpt``)
-  and TensorBoard under ``run_dir/predictor``; ``predictor.resume`` (``last`` or a path)
-  continues an interrupted run. Then the best checkpoint is scored on the test split beside
-  constant velocity, to TensorBoard and ``run_dir/predictor/evaluation.json``.
+  of NLL + manoeuvre cross-entropy, with the Lightning Trainer (``trainer``), ModelCheckpoint
+  (``callbacks.model_checkpoint``: the best by ``val/nll`` and the last epoch) and
+  TensorBoardLogger (``logger.tensorboard``) instantiated from the config, under
+  ``run_dir/predictor``; ``predictor.resume`` (``last`` or a path) continues an interrupted
+  run. Then the best checkpoint is scored on the test split beside constant velocity, to
+  TensorBoard and ``run_dir/predictor/evaluation.json``.
 
-Layout of ``run_dir/predictor``: ``checkpoints/best-epochEEE.ckpt``, ``checkpoints/last.ckpt``,
+Layout of ``run_dir/predictor``: ``checkpoints/best.ckpt``, ``checkpoints/last.ckpt``,
 ``tensorboard/``, ``evaluation.json``, ``predictor.json``.
 """
 
@@ -21,6 +24,7 @@ import hashlib
 import json
 import logging
 from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -28,23 +32,124 @@ import lightning.pytorch as pl
 import pandas as pd
 import torch
 from hydra.utils import instantiate
-from lightning.pytorch.callbacks import ModelCheckpoint
-from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from unpred.predictor.accuracy import write_metrics
 from unpred.predictor.checkpoint import load_compatible
-from unpred.predictor.datamodule import DataConfig, PredictorDataModule
-from unpred.predictor.lit import LitPredictor
+from unpred.predictor.cslstm import CSLSTMArchitecture
+from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
+from unpred.predictor.lit import LitPredictor, TrainingConfig
 from unpred.predictor.samples import SamplingConfig
 from unpred.utils.artefacts import atomic_write_text, fingerprint
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger(__name__)
 
 STAGE_DIR = "predictor"
 MARKER = "predictor.json"
 EVALUATION = "evaluation.json"
+CHECKPOINTS = "checkpoints"
+BEST, LAST = "best", "last"
+"""The checkpoint names: ``checkpoints/best.ckpt`` and ``checkpoints/last.ckpt``."""
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    """Lightning's Trainer (``trainer``; conf/trainer/ picks CPU, one GPU or DDP).
+
+    ``max_epochs`` and ``gradient_clip_val`` come from ``predictor.training``; the callbacks
+    and the logger from their own groups. Any other Trainer argument can be added with
+    ``+trainer.<name>=...``.
+    """
+
+    _target_: str = "lightning.pytorch.Trainer"
+    accelerator: str = "cpu"
+    devices: Any = 1  # a count, a list of indices, -1 (all) or "auto"
+    strategy: str = "auto"
+    precision: str = "32-true"
+    deterministic: Any = True  # True, False or "warn" (cuDNN's LSTM has no deterministic kernels)
+    log_every_n_steps: int = 20
+    num_sanity_val_steps: int = 0  # the first validation runs after the first epoch anyway
+    enable_progress_bar: bool = True
+    enable_model_summary: bool = False
+
+
+DISPLAY_KEYS = ("enable_progress_bar", "enable_model_summary", "log_every_n_steps")
+"""Trainer settings that change what is shown or logged, not the trained weights: they stay
+out of the predictor's fingerprint."""
+
+
+@dataclass
+class ModelCheckpointConfig:
+    """Lightning's ModelCheckpoint (``callbacks.model_checkpoint``): ``best.ckpt`` by the
+    validation NLL and ``last.ckpt``, both in ``run_dir/predictor/checkpoints`` (the stage sets
+    ``dirpath``). No version counter: a retrained predictor overwrites the files rather than
+    writing ``best-v1.ckpt`` beside a stale ``best.ckpt``."""
+
+    _target_: str = "lightning.pytorch.callbacks.ModelCheckpoint"
+    filename: str = BEST
+    monitor: str = "val/nll"
+    mode: str = "min"
+    save_top_k: int = 1
+    save_last: bool = True
+    auto_insert_metric_name: bool = False
+    enable_version_counter: bool = False
+
+
+@dataclass
+class CallbacksConfig:
+    """The Trainer's callbacks (``callbacks``; conf/callbacks/)."""
+
+    model_checkpoint: ModelCheckpointConfig = field(default_factory=ModelCheckpointConfig)
+
+
+@dataclass
+class TensorBoardLoggerConfig:
+    """Lightning's TensorBoardLogger (``logger.tensorboard``): ``run_dir/predictor/tensorboard``
+    (the stage sets ``save_dir``)."""
+
+    _target_: str = "lightning.pytorch.loggers.TensorBoardLogger"
+    name: str = "tensorboard"
+    version: str = ""  # no version_N subfolder: one training per run folder
+
+
+@dataclass
+class LoggerConfig:
+    """The Trainer's loggers (``logger``; conf/logger/)."""
+
+    tensorboard: TensorBoardLoggerConfig = field(default_factory=TensorBoardLoggerConfig)
+
+
+@dataclass(frozen=True)
+class PredictorSetup:
+    """Everything the predictor stage reads from a run config, built and checked."""
+
+    model: CSLSTMArchitecture
+    sampling: SamplingConfig
+    data: DataConfig
+    training: TrainingConfig
+    split: VehicleSplit
+    trainer: TrainerConfig
+    callbacks: CallbacksConfig
+    logger: LoggerConfig
+
+    @classmethod
+    def from_config(cls, cfg: Mapping[str, Any]) -> PredictorSetup:
+        """From a run config: its ``predictor`` section, ``preprocess.split`` (the split the
+        prepared scenarios use too), ``trainer``, ``callbacks`` and ``logger``; a missing
+        section takes the defaults."""
+        pcfg, preprocess = cfg["predictor"], cfg.get("preprocess") or {}
+        return cls(
+            model=build(CSLSTMArchitecture, pcfg.get("model"), "predictor.model"),
+            sampling=build(SamplingConfig, pcfg.get("sampling"), "predictor.sampling"),
+            data=build(DataConfig, pcfg.get("data"), "predictor.data"),
+            training=build(TrainingConfig, pcfg.get("training"), "predictor.training"),
+            split=build(VehicleSplit, preprocess.get("split"), "preprocess.split"),
+            trainer=build(TrainerConfig, cfg.get("trainer"), "trainer"),
+            callbacks=build(CallbacksConfig, cfg.get("callbacks"), "callbacks"),
+            logger=build(LoggerConfig, cfg.get("logger"), "logger"),
+        )
 
 
 def _plain(cfg: Any) -> Any:
@@ -63,44 +168,34 @@ def tracks_digest(tracks: pd.DataFrame) -> str:
     return digest.hexdigest()
 
 
-def predictor_fingerprint(pcfg: Mapping[str, Any], tracks: pd.DataFrame) -> str:
-    """Fingerprint of what a trained predictor depends on."""
-    relevant = {k: pcfg.get(k) for k in ("model", "sampling", "data", "training", "split")}
+def predictor_fingerprint(setup: PredictorSetup, tracks: pd.DataFrame) -> str:
+    """Fingerprint of what a trained predictor depends on: its architecture, samples and
+    training, the vehicle split (which vehicles it may learn from), the trainer (devices and
+    precision change the numbers) and which epoch counts as best; not the display settings."""
+    trainer = {k: v for k, v in asdict(setup.trainer).items() if k not in DISPLAY_KEYS}
+    checkpoint = setup.callbacks.model_checkpoint
+    relevant = {
+        "model": asdict(setup.model),
+        "sampling": asdict(setup.sampling),
+        "data": asdict(setup.data),
+        "training": asdict(setup.training),
+        "split": asdict(setup.split),
+        "trainer": trainer,
+        "best": {"monitor": checkpoint.monitor, "mode": checkpoint.mode},
+    }
     return fingerprint(relevant, parents=[tracks_digest(tracks)])
 
 
-def split_fractions(cfg: Mapping[str, Any]) -> tuple[float, float]:
-    """(train, val) fractions: ``preprocess.split`` when the config has it, else 0.7 / 0.8."""
-    split = (cfg.get("preprocess") or {}).get("split") or {}
-    return float(split.get("train", 0.7)), float(split.get("val", 0.8))
-
-
-def build_datamodule(
-    pcfg: Mapping[str, Any], tracks: pd.DataFrame, fractions
-) -> PredictorDataModule:
-    return PredictorDataModule(
-        tracks,
-        SamplingConfig.from_dict(pcfg.get("sampling") or {}),
-        DataConfig.from_dict(pcfg.get("data") or {}),
-        split_fractions=fractions,
-        seed=int(pcfg["training"]["seed"]),
-    )
-
-
-def build_trainer(
-    trainer_cfg: Mapping[str, Any], out_dir: Path, max_epochs: int, grad_clip: float, **extra: Any
-) -> pl.Trainer:
-    """A Trainer from the ``trainer`` group (``_target_`` optional) with this stage's settings."""
-    kwargs = dict(trainer_cfg)
-    kwargs.setdefault("_target_", "lightning.pytorch.Trainer")
-    logger = TensorBoardLogger(save_dir=str(out_dir), name="tensorboard", version="")
+def build_trainer(setup: PredictorSetup, out_dir: Path, callbacks: list[Any]) -> pl.Trainer:
+    """The Trainer of ``setup.trainer`` with this stage's epochs, clip, logger and callbacks."""
+    logger = instantiate(asdict(setup.logger.tensorboard), save_dir=str(out_dir))
     return instantiate(
-        kwargs,
-        max_epochs=max_epochs,
-        gradient_clip_val=grad_clip,
+        asdict(setup.trainer),
+        max_epochs=setup.training.epochs,
+        gradient_clip_val=setup.training.grad_clip,
         logger=logger,
+        callbacks=callbacks,
         default_root_dir=str(out_dir),
-        **extra,
     )
 
 
@@ -119,9 +214,9 @@ def _reusable(out_dir: Path, wanted: str) -> Path | None:
 def _resume_path(resume: str | None, ckpt_dir: Path) -> str | None:
     if resume in (None, ""):
         return None
-    path = ckpt_dir / "last.ckpt" if resume == "last" else Path(resume)
+    path = ckpt_dir / f"{LAST}.ckpt" if resume == LAST else Path(resume)
     if not path.is_file():
-        if resume == "last":
+        if resume == LAST:
             log.info("no %s to resume from; training from scratch", path)
             return None
         raise ConfigError(f"predictor.resume={resume!r}: no such file")
@@ -132,48 +227,36 @@ def train_or_load_predictor(
     cfg: Mapping[str, Any], tracks: pd.DataFrame, run_dir: str | Path
 ) -> Path:
     """The predictor checkpoint for ``tracks`` (smoothed canonical table); see the module doc."""
-    pcfg = _plain(cfg["predictor"])
+    cfg = _plain(cfg)
+    pcfg = cfg["predictor"]
+    setup = PredictorSetup.from_config(cfg)
     if pcfg.get("checkpoint"):
         path = Path(pcfg["checkpoint"])
-        load_compatible(path, pcfg.get("sampling") or {}, pcfg.get("model") or {})
+        load_compatible(path, asdict(setup.sampling), pcfg.get("model") or {})
         log.info("using predictor checkpoint %s (no training)", path)
         return path
 
     out_dir = Path(run_dir) / STAGE_DIR
-    wanted = predictor_fingerprint(pcfg, tracks)
+    wanted = predictor_fingerprint(setup, tracks)
     reused = _reusable(out_dir, wanted)
     if reused is not None:
         log.info("reusing trained predictor %s", reused)
         return reused
 
-    torch.set_num_threads(int(pcfg.get("num_threads", 1)))
-    training = pcfg["training"]
-    pl.seed_everything(int(training["seed"]), workers=True)
-    datamodule = build_datamodule(pcfg, tracks, split_fractions(cfg))
+    torch.set_num_threads(int(pcfg.get("num_threads") or 1))
+    pl.seed_everything(setup.training.seed, workers=True)
+    datamodule = PredictorDataModule(
+        tracks, setup.sampling, setup.data, split=setup.split, seed=setup.training.seed
+    )
     lit = LitPredictor(
-        model=pcfg.get("model") or {},
-        sampling=pcfg.get("sampling") or {},
-        training={k: training[k] for k in ("pretrain_epochs", "train_epochs", "lr")},
+        model=asdict(setup.model),
+        sampling=asdict(setup.sampling),
+        training=asdict(setup.training),
         fingerprint=wanted,
     )
-    ckpt_dir = out_dir / "checkpoints"
-    checkpoint = ModelCheckpoint(
-        dirpath=str(ckpt_dir),
-        filename="best-epoch{epoch:03d}",
-        monitor="val/nll",
-        mode="min",
-        save_top_k=1,
-        save_last=True,
-        auto_insert_metric_name=False,
-    )
-    epochs = int(training["pretrain_epochs"]) + int(training["train_epochs"])
-    trainer = build_trainer(
-        _plain(cfg["trainer"]),
-        out_dir,
-        epochs,
-        float(training["grad_clip"]),
-        callbacks=[checkpoint],
-    )
+    ckpt_dir = out_dir / CHECKPOINTS
+    checkpoint = instantiate(asdict(setup.callbacks.model_checkpoint), dirpath=str(ckpt_dir))
+    trainer = build_trainer(setup, out_dir, [checkpoint])
     trainer.fit(
         lit,
         datamodule=datamodule,

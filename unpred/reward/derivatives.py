@@ -1,4 +1,5 @@
-"""Per-feature gradients and Hessians of the summed reward features wrt the actions (SPEC 6).
+"""Per-feature gradients and Hessians of the summed reward features wrt the actions
+(docs/method/irl.md).
 
 Notation: N scenarios, K steps, p selected features, actions u (N, K, 2) flattened row-major
 to u = (v_0, omega_0, v_1, omega_1, ..., v_{K-1}, omega_{K-1}) (2K,), so v_i is entry 2i and

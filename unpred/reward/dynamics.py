@@ -1,4 +1,4 @@
-"""Kinematic unicycle of the ego car, discretised by forward Euler (SPEC 0).
+"""Kinematic unicycle of the ego car, discretised by forward Euler (docs/method/conventions.md).
 
 Notation: state x = (x, y, psi) [3] (lateral, longitudinal position in metres, heading in
 radians from +x), action u = (v, omega) [2] (speed in m/s, turn rate in rad/s), K steps of

@@ -1,4 +1,4 @@
-"""The seven lane-change reward features of SPEC 5 and their min-max normalisation.
+"""The seven lane-change reward features of docs/method/features.md and their min-max normalisation.
 
 Notation: N scenarios, K steps, M = 4 neighbour slots (``NEIGHBOUR_SLOTS`` of
 ``unpred.data.scenarios``). Feature step k = 0..K-1 is evaluated on the state
@@ -44,7 +44,6 @@ from typing import Any, NamedTuple
 import torch
 
 from unpred.data.scenarios import PRECEDING_SLOTS, TARGET_FOLLOWER_SLOT, ScenarioBatch
-from unpred.utils.devices import known_keys
 from unpred.utils.errors import ConfigError, DataError
 
 log = logging.getLogger(__name__)
@@ -57,7 +56,8 @@ FORMS = ("smooth", "paper")
 
 @dataclass(frozen=True)
 class FeatureConfig:
-    """Hyperparameters of the features (SPEC 5, swept in SPEC 9). Units: metres, seconds.
+    """Hyperparameters of the features (docs/method/features.md, swept in docs/method/sweeps.md).
+    Units: metres, seconds.
 
     Defaults, for highway speeds of 5-30 m/s and z of 0.05-2 m:
     - t_p, t_f = 1.0 s: the proximity terms are exp(-(gap / (t v))^2), so a gap of one second
@@ -72,7 +72,7 @@ class FeatureConfig:
       0.032 m for steady neighbours and 0.040-0.052 m for erratic ones, and at 2e4 phi_pz is
       then within 3-8 % of phi_p: a reward-form effect planted on that z is absorbed by
       theta_p. c_p of about 3e5 makes the z features distinct there (README, "The
-      well-specified check"); the default is kept until a sweep (SPEC 9) chooses.
+      well-specified check"); the default is kept until a sweep (docs/method/sweeps.md) chooses.
     - speed_floor = 0.5 m/s keeps t^2 s(v)^2 away from 0 in stopped traffic.
     - eps_distance = 0.1 m, eps_angle = 0.05 rad: the smooth |.| differs from |.| by less
       than eps; gate_width = 0.1 rad: the logistic gate goes from 0.83 to 0.17 over
@@ -97,14 +97,14 @@ class FeatureConfig:
 
     def __post_init__(self) -> None:
         if self.form not in FORMS:
-            raise ConfigError(f"feature form must be one of {FORMS}, got {self.form!r}")
+            raise ConfigError(f"features.form must be one of {FORMS}, got {self.form!r}")
         positive = ("t_p", "t_f", "speed_floor", "eps_distance", "eps_angle", "gate_width")
         for name in (*positive, "eps_gap2"):
             if not getattr(self, name) > 0:
-                raise ConfigError(f"feature config {name} must be > 0, got {getattr(self, name)}")
+                raise ConfigError(f"features.{name} must be > 0, got {getattr(self, name)}")
         for name in ("c", "c_p", "c_f"):
             if not getattr(self, name) >= 0:
-                raise ConfigError(f"feature config {name} must be >= 0, got {getattr(self, name)}")
+                raise ConfigError(f"features.{name} must be >= 0, got {getattr(self, name)}")
 
     @property
     def smooth(self) -> bool:
@@ -112,10 +112,6 @@ class FeatureConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> FeatureConfig:
-        return cls(**known_keys(cls, values, "features"))
 
 
 def feature_indices(features: tuple[str, ...] | list[str]) -> list[int]:

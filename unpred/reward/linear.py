@@ -1,4 +1,5 @@
-"""The linear lane-change reward R(u) = sum_k theta^T phi_norm(x_{k+1}, u_k) (SPEC 5, 7).
+"""The linear lane-change reward R(u) = sum_k theta^T phi_norm(x_{k+1}, u_k)
+(docs/method/features.md).
 
 Notation: N scenarios, K steps, p selected features (5 for the baseline, 7 for the
 unpredictability-aware reward). The states are rolled out from each scenario's x_0 with the
@@ -22,6 +23,7 @@ from unpred.reward.features import (
     feature_indices,
 )
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 
 def summed_features(
@@ -79,6 +81,6 @@ class LinearReward:
         return cls(
             theta=torch.tensor(values["theta"], dtype=torch.float64),
             features=tuple(values["features"]),
-            config=FeatureConfig.from_dict(values["config"]),
+            config=build(FeatureConfig, values["config"], "stored reward config"),
             normaliser=FeatureNormaliser.from_dict(values["normaliser"]),
         )

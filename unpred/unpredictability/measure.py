@@ -1,4 +1,5 @@
-"""Unpredictability z of each neighbour at each step of the lane-change scenarios (SPEC 4).
+"""Unpredictability z of each neighbour at each step of the lane-change scenarios
+(docs/method/unpredictability.md).
 
 Notation: N scenarios, M = 4 neighbour slots, K+1 = 71 steps (10 Hz), n = t_n / dt = 2 steps,
 s = 2 frames between the predictor's points (5 Hz), Q queries (a neighbour vehicle at the
@@ -45,8 +46,9 @@ from unpred.data.tracks import DT
 from unpred.predictor.cslstm import CSLSTM
 from unpred.predictor.lit import LitPredictor
 from unpred.predictor.samples import SampleSet, SamplingConfig, TrackIndex
-from unpred.utils.devices import known_keys, resolve_device
+from unpred.utils.devices import resolve_device
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 log = logging.getLogger(__name__)
 
@@ -65,25 +67,20 @@ class ZConfig:
     device: str = "cpu"  # "cpu", "cuda" or "auto"
     num_threads: int | None = None  # torch threads; None leaves the current setting
 
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any] | ZConfig | None) -> ZConfig:
-        if isinstance(values, ZConfig):
-            return values
-        config = cls(**known_keys(cls, values or {}, "predictor.z"))
-        if config.measure not in MEASURES:
-            raise ConfigError(f"predictor.z.measure={config.measure!r}; expected one of {MEASURES}")
-        if config.mean not in MEANS:
-            raise ConfigError(f"predictor.z.mean={config.mean!r}; expected one of {MEANS}")
-        steps = config.t_n_s / DT
+    def __post_init__(self) -> None:
+        if self.measure not in MEASURES:
+            raise ConfigError(f"predictor.z.measure={self.measure!r}; expected one of {MEASURES}")
+        if self.mean not in MEANS:
+            raise ConfigError(f"predictor.z.mean={self.mean!r}; expected one of {MEANS}")
+        steps = self.t_n_s / DT
         if steps < 0.5 or abs(steps - round(steps)) > 1e-9:
             raise ConfigError(
-                f"predictor.z.t_n_s={config.t_n_s}: must be a positive multiple of dt = {DT} s"
+                f"predictor.z.t_n_s={self.t_n_s}: must be a positive multiple of dt = {DT} s"
             )
-        if config.batch_size < 1:
-            raise ConfigError(f"predictor.z.batch_size={config.batch_size}: must be >= 1")
-        if config.device not in ("cpu", "cuda", "auto") and not config.device.startswith("cuda:"):
-            raise ConfigError(f"predictor.z.device={config.device!r}; expected cpu, cuda or auto")
-        return config
+        if self.batch_size < 1:
+            raise ConfigError(f"predictor.z.batch_size={self.batch_size}: must be >= 1")
+        if self.device not in ("cpu", "cuda", "auto") and not self.device.startswith("cuda:"):
+            raise ConfigError(f"predictor.z.device={self.device!r}; expected cpu, cuda or auto")
 
     @property
     def n_steps(self) -> int:
@@ -231,7 +228,7 @@ def _shared_batch(
 def _prepare(
     model: LitPredictor, tracks: pd.DataFrame | TrackIndex, config: Mapping[str, Any] | ZConfig
 ) -> tuple[ZConfig, TrackIndex, CSLSTM, torch.device]:
-    cfg = ZConfig.from_dict(config)
+    cfg = build(ZConfig, config, "predictor.z")
     if cfg.num_threads is not None:
         torch.set_num_threads(int(cfg.num_threads))
     index = tracks if isinstance(tracks, TrackIndex) else TrackIndex(tracks)

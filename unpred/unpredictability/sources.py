@@ -5,7 +5,8 @@ z meaningful where ``neighbour_mask`` is True (0 elsewhere). A *series* is one (
 slot) with its neighbour present at some step.
 
 Sources (``reward.models.<name>.z``):
-- ``observed``: the z of ``predictor.z`` (the predictor's recent error, SPEC 4).
+- ``observed``: the z of ``predictor.z`` (the predictor's recent error,
+docs/method/unpredictability.md).
 - ``sigma``: the predictor's own predicted uncertainty as z (``predictor.z.measure: sigma``).
 - ``shuffled``: placebo; the observed z series are permuted across neighbours and scenarios
   of the split: a neighbour receives the whole z series of another (scenario, slot), so the

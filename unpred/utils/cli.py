@@ -13,7 +13,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from unpred.utils.errors import UnpredError
 
-CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+CONF_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 """The Hydra config tree at the top of the repository."""
 
 log = logging.getLogger("unpred")

@@ -1,4 +1,5 @@
-"""highD reader (SPEC 0, 2.1): one recording's three CSV files -> the canonical raw tracks table.
+"""highD reader (docs/method/data.md#readers): one recording's three CSV files -> the canonical raw
+tracks table.
 
 A highD recording ``XX`` is ``XX_tracks.csv`` (one row per vehicle and frame),
 ``XX_tracksMeta.csv`` (one row per vehicle: class, drivingDirection, ...) and
@@ -11,7 +12,8 @@ carriageway (smaller Y), travelling toward -X; 2 the lower one, travelling towar
 Germany drives on the right, so each carriageway's median side is the side facing the other
 carriageway: the largest Y of the upper one, the smallest Y of the lower one.
 
-Scenario frame of the output (SPEC 0), per carriageway, from the bounding-box centre (Xc, Yc):
+Scenario frame of the output (docs/method/conventions.md), per carriageway, from the bounding-box
+centre (Xc, Yc):
 - direction 1: x = Y_med - Yc, y = -Xc   with Y_med = the upper carriageway's last marking
 - direction 2: x = Yc - Y_med, y = Xc    with Y_med = the lower carriageway's first marking
 so y grows along the direction of travel, x grows to the right of it, and x = 0 is the
@@ -27,109 +29,40 @@ centre; lane and sizes come from the nearest original frame (the earlier one on 
 Grid points inside a hole in the original frames are left out, so the canonical gap rule of
 :func:`unpred.data.tracks.finalize_tracks` (interpolate and count, or refuse) applies to them.
 Each driving direction becomes its own period ``"{recording}_dir1"`` / ``"{recording}_dir2"``.
+
+The files are read and checked in :mod:`unpred.data.readers.highd_files`, the carriageway
+geometry and lanes live in :mod:`unpred.data.readers.highd_carriageway`, the resampling in
+:mod:`unpred.data.readers.resampling`.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
+from unpred.data.readers.highd_carriageway import LOWER, UPPER, Carriageway
+from unpred.data.readers.highd_files import (
+    RecordingMeta,
+    read_recording_meta,
+    read_tracks_file,
+    read_tracks_meta,
+    recording_paths,
+)
+from unpred.data.readers.resampling import resample_tracks
 from unpred.data.report import DataReport
-from unpred.data.tracks import DT, check_plausible_units, finalize_tracks
+from unpred.data.tracks import check_plausible_units, finalize_tracks
 from unpred.utils.errors import DataError
 
 log = logging.getLogger(__name__)
 
-UPPER, LOWER = 1, 2
-"""highD drivingDirection values: upper carriageway (toward -X), lower one (toward +X)."""
-
-TRACK_FILE_COLUMNS = ("frame", "id", "x", "y", "width", "height", "laneId")
-META_FILE_COLUMNS = ("id", "class", "drivingDirection")
-RECORDING_FILE_COLUMNS = ("frameRate", "upperLaneMarkings", "lowerLaneMarkings")
-CLASS_CODES = {"car": 2, "truck": 3, "bus": 3}
-"""highD class (case-insensitive) -> canonical v_class."""
-
-_TIME_TOL = 1e-9
-"""Slack, in frames, for float round-off when deciding whether a 10 Hz time falls on an original
-frame or a grid bound on a track end."""
 _LANE_ID_DISAGREEMENT_WARN = 0.01
 """Fraction of rows whose laneId contradicts the markings above which the log warns."""
 _WRONG_WAY_M = 1.0
 """A track may drift this far against its direction (a stopped car's jitter) before it is an
 error in drivingDirection."""
-
-
-@dataclass(frozen=True)
-class Carriageway:
-    """One driving direction of a recording and its map into the scenario frame.
-
-    ``markings`` are the image Y of its lane markings, ascending, shape (L + 1,) for L lanes.
-    """
-
-    direction: int
-    markings: np.ndarray
-
-    @property
-    def n_lanes(self) -> int:
-        return len(self.markings) - 1
-
-    @property
-    def _median_y(self) -> float:
-        return float(self.markings[-1] if self.direction == UPPER else self.markings[0])
-
-    def to_scenario(self, xc: np.ndarray, yc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Image centre (Xc, Yc), each (N,), -> scenario (x lateral, y longitudinal), each (N,)."""
-        xc = np.asarray(xc, dtype=np.float64)
-        yc = np.asarray(yc, dtype=np.float64)
-        if self.direction == UPPER:
-            return self._median_y - yc, -xc
-        return yc - self._median_y, xc.copy()
-
-    def lateral_markings(self) -> np.ndarray:
-        """Scenario x of the markings, ascending from 0 at the median side, shape (L + 1,)."""
-        x, _ = self.to_scenario(np.zeros(len(self.markings)), self.markings)
-        return np.sort(x)
-
-    def lane_of(self, x: np.ndarray) -> np.ndarray:
-        """Lane (1 = median side .. L) of scenario lateral positions ``x`` (N,); 0 or L + 1 for
-        positions beyond the outer markings. A centre exactly on a marking counts to the lane
-        on its right."""
-        return np.searchsorted(self.lateral_markings(), np.asarray(x), side="right").astype(
-            np.int64
-        )
-
-    def highd_lane_id(self, lane: np.ndarray, n_upper_lanes: int) -> np.ndarray:
-        """The laneId highD writes for ``lane`` (N,) if it numbers the areas from the top, the
-        median being one area; used only to check the files, never to label lanes."""
-        lane = np.asarray(lane, dtype=np.int64)
-        if self.direction == UPPER:
-            return n_upper_lanes + 2 - lane
-        return n_upper_lanes + 2 + lane
-
-
-@dataclass(frozen=True)
-class RecordingMeta:
-    """What the reader needs from ``XX_recordingMeta.csv``."""
-
-    frame_rate: float
-    upper: Carriageway
-    lower: Carriageway
-
-    def carriageway(self, direction: int) -> Carriageway:
-        return self.upper if direction == UPPER else self.lower
-
-
-def recording_paths(folder: str | Path, recording: str) -> dict[str, Path]:
-    """The three files of ``recording``: keys "tracks", "tracksMeta", "recordingMeta"."""
-    folder = Path(folder)
-    return {
-        part: folder / f"{recording}_{part}.csv"
-        for part in ("tracks", "tracksMeta", "recordingMeta")
-    }
 
 
 def read_highd(
@@ -199,189 +132,6 @@ def read_highd(
     return out
 
 
-# --- the three files --------------------------------------------------------------------------
-
-
-def read_recording_meta(path: Path, recording: str) -> RecordingMeta:
-    """Frame rate and lane markings from ``XX_recordingMeta.csv`` (its first data row)."""
-    df = _read_csv(path, RECORDING_FILE_COLUMNS, optional=("id",))
-    if df.empty:
-        raise DataError("no data row", file=path)
-    if "id" in df.columns and recording.isdigit():
-        rec_id = _numeric(df.iloc[:1], "id", path, integer=True)[0]
-        if rec_id != int(recording):
-            raise DataError(
-                f"recording id is {rec_id}, but the file name says {recording!r}",
-                file=path,
-                row=2,
-                column="id",
-            )
-    frame_rate = float(_numeric(df.iloc[:1], "frameRate", path)[0])
-    if frame_rate <= 0:
-        raise DataError(
-            f"frame rate must be positive, got {frame_rate:g}", file=path, row=2, column="frameRate"
-        )
-    upper = _lane_markings(df, "upperLaneMarkings", path)
-    lower = _lane_markings(df, "lowerLaneMarkings", path)
-    if upper[-1] >= lower[0]:
-        raise DataError(
-            f"upper carriageway ends at y={upper[-1]:g} below the lower one's start y={lower[0]:g}",
-            file=path,
-            row=2,
-            column="lowerLaneMarkings",
-        )
-    return RecordingMeta(frame_rate, Carriageway(UPPER, upper), Carriageway(LOWER, lower))
-
-
-def _lane_markings(df: pd.DataFrame, column: str, path: Path) -> np.ndarray:
-    """``"8.51;12.59;16.43"`` -> array (L + 1,), at least two markings, strictly ascending."""
-    text = str(df[column].iloc[0]).strip()
-    try:
-        marks = np.array([float(v) for v in text.split(";") if v.strip()], dtype=np.float64)
-    except ValueError:
-        raise DataError(
-            f"lane markings must be numbers separated by ';', got {text!r}",
-            file=path,
-            row=2,
-            column=column,
-        ) from None
-    if len(marks) < 2 or not np.all(np.isfinite(marks)) or np.any(np.diff(marks) <= 0):
-        raise DataError(
-            f"need at least two strictly ascending lane markings, got {text!r}",
-            file=path,
-            row=2,
-            column=column,
-        )
-    return marks
-
-
-def read_tracks_meta(path: Path) -> pd.DataFrame:
-    """One row per vehicle of ``XX_tracksMeta.csv``, indexed by id: v_class, direction, row."""
-    df = _read_csv(path, META_FILE_COLUMNS)
-    rows = np.arange(2, len(df) + 2)
-    ids = _numeric(df, "id", path, integer=True)
-    direction = _numeric(df, "drivingDirection", path, integer=True)
-    bad = np.flatnonzero((direction != UPPER) & (direction != LOWER))
-    if bad.size:
-        raise DataError(
-            f"drivingDirection must be {UPPER} or {LOWER}, got {direction[bad[0]]}",
-            file=path,
-            row=int(rows[bad[0]]),
-            column="drivingDirection",
-        )
-    names = df["class"].astype(str).str.strip().str.lower()
-    v_class = names.map(CLASS_CODES)
-    unknown = np.flatnonzero(v_class.isna().to_numpy())
-    if unknown.size:
-        raise DataError(
-            f"unknown vehicle class {df['class'].iloc[unknown[0]]!r} "
-            f"(expected one of Car, Truck, Bus)",
-            file=path,
-            row=int(rows[unknown[0]]),
-            column="class",
-        )
-    repeated = np.flatnonzero(pd.Series(ids).duplicated().to_numpy())
-    if repeated.size:
-        raise DataError(
-            f"vehicle id {ids[repeated[0]]} appears twice",
-            file=path,
-            row=int(rows[repeated[0]]),
-            column="id",
-        )
-    return pd.DataFrame(
-        {"v_class": v_class.to_numpy(dtype=np.int64), "direction": direction, "row": rows},
-        index=pd.Index(ids, name="id"),
-    )
-
-
-def read_tracks_file(path: Path) -> pd.DataFrame:
-    """The used columns of ``XX_tracks.csv`` as numbers, plus ``row`` (the file line)."""
-    _refuse_ngsim(path)
-    df = _read_csv(path, TRACK_FILE_COLUMNS)
-    if df.empty:
-        raise DataError("no data rows", file=path)
-    out = pd.DataFrame({"row": np.arange(2, len(df) + 2)})
-    for column in TRACK_FILE_COLUMNS:
-        integer = column in ("frame", "id", "laneId")
-        out[column] = _numeric(df, column, path, integer=integer)
-    return out
-
-
-def _refuse_ngsim(path: Path) -> None:
-    """An NGSIM trajectory file (headerless .txt or named-column CSV) is not highD."""
-    with open(path, encoding="utf-8-sig", errors="replace") as f:
-        first = f.readline().strip()
-    tokens = first.split()
-    names = {name.strip().strip('"').lower() for name in first.split(",")}
-    looks_txt = "," not in first and len(tokens) >= 10 and all(_is_number(t) for t in tokens)
-    if looks_txt or {"vehicle_id", "local_x"} <= names:
-        raise DataError(
-            "this is an NGSIM trajectory file, not a highD tracks file (read it with the "
-            "NGSIM reader)",
-            file=path,
-            row=1,
-        )
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
-def _read_csv(
-    path: Path, required: tuple[str, ...], optional: tuple[str, ...] = ()
-) -> pd.DataFrame:
-    """The ``required`` (and present ``optional``) columns of a highD CSV, refusing missing ones
-    by name; data row i is file row i + 2."""
-    try:
-        header = [str(c) for c in pd.read_csv(path, nrows=0, encoding="utf-8-sig").columns]
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as err:
-        raise DataError(f"not a readable CSV file ({err})", file=path) from None
-    names = [c.strip() for c in header]
-    missing = [c for c in required if c not in names]
-    if missing:
-        raise DataError(
-            f"missing column(s) {missing}; the file has {names}", file=path, column=missing[0]
-        )
-    wanted = set(required) | set(optional)
-    try:
-        # Blank lines are kept as empty rows so that data row i stays file row i + 2.
-        df = pd.read_csv(
-            path,
-            encoding="utf-8-sig",
-            usecols=lambda c: c.strip() in wanted,
-            skip_blank_lines=False,
-            low_memory=False,
-        )
-    except (pd.errors.ParserError, UnicodeDecodeError) as err:
-        raise DataError(f"not a readable CSV file ({err})", file=path) from None
-    return df.rename(columns=lambda c: c.strip())
-
-
-def _numeric(df: pd.DataFrame, column: str, path: Path, *, integer: bool = False) -> np.ndarray:
-    """Column as float64 (or int64 if ``integer``); DataError at the first bad cell."""
-    raw = df[column]
-    values = pd.to_numeric(raw, errors="coerce").to_numpy(dtype=np.float64)
-    bad = np.flatnonzero(~np.isfinite(values))
-    if bad.size:
-        i = int(bad[0])
-        cell = raw.iloc[i]
-        what = "empty value" if pd.isna(cell) else f"not a finite number: {cell!r}"
-        raise DataError(what, file=path, row=i + 2, column=column)
-    if not integer:
-        return values
-    fractional = np.flatnonzero(values != np.round(values))
-    if fractional.size:
-        i = int(fractional[0])
-        raise DataError(
-            f"expected an integer, got {raw.iloc[i]!r}", file=path, row=i + 2, column=column
-        )
-    return values.astype(np.int64)
-
-
 # --- checks on the joined rows ----------------------------------------------------------------
 
 
@@ -435,17 +185,6 @@ def _default_lengths(
         rows.loc[short, "width"] = default_length_m
         report.count("read", "highd_lengths_defaulted", int(short.sum()))
     return rows
-
-
-def _check_widths(rows: pd.DataFrame, path: Path) -> None:
-    bad = np.flatnonzero(rows["height"].to_numpy() <= 0)
-    if bad.size:
-        raise DataError(
-            f"vehicle width must be positive, got {rows['height'].iloc[bad[0]]:g}",
-            file=path,
-            row=int(rows["row"].iloc[bad[0]]),
-            column="height",
-        )
 
 
 # --- one driving direction --------------------------------------------------------------------
@@ -511,6 +250,37 @@ def _read_direction(
     )
 
 
+def _check_widths(rows: pd.DataFrame, path: Path) -> None:
+    bad = np.flatnonzero(rows["height"].to_numpy() <= 0)
+    if bad.size:
+        raise DataError(
+            f"vehicle width must be positive, got {rows['height'].iloc[bad[0]]:g}",
+            file=path,
+            row=int(rows["row"].iloc[bad[0]]),
+            column="height",
+        )
+
+
+def _check_travel_direction(
+    rows: pd.DataFrame, vehicles: pd.DataFrame, direction: int, path: Path
+) -> None:
+    """Each track must advance along +y of the scenario frame, as its drivingDirection says."""
+    if rows.empty:
+        return
+    ends = rows.groupby("id", sort=False)["sy"].agg(["first", "last"])
+    wrong = ends.index[(ends["last"] - ends["first"]) < -_WRONG_WAY_M]
+    if len(wrong):
+        vid = wrong[0]
+        toward = "-x" if direction == UPPER else "+x"
+        raise DataError(
+            f"vehicle {vid} has drivingDirection {direction} (toward {toward}) but moves the "
+            f"other way",
+            file=path,
+            row=int(vehicles.loc[vid, "row"]),
+            column="drivingDirection",
+        )
+
+
 def _longest_run_on_road(
     rows: pd.DataFrame, on_road: np.ndarray, report: DataReport
 ) -> pd.DataFrame:
@@ -550,75 +320,3 @@ def _check_lane_ids(
             len(rows),
             road.direction,
         )
-
-
-def _check_travel_direction(
-    rows: pd.DataFrame, vehicles: pd.DataFrame, direction: int, path: Path
-) -> None:
-    """Each track must advance along +y of the scenario frame, as its drivingDirection says."""
-    if rows.empty:
-        return
-    ends = rows.groupby("id", sort=False)["sy"].agg(["first", "last"])
-    wrong = ends.index[(ends["last"] - ends["first"]) < -_WRONG_WAY_M]
-    if len(wrong):
-        vid = wrong[0]
-        toward = "-x" if direction == UPPER else "+x"
-        raise DataError(
-            f"vehicle {vid} has drivingDirection {direction} (toward {toward}) but moves the "
-            f"other way",
-            file=path,
-            row=int(vehicles.loc[vid, "row"]),
-            column="drivingDirection",
-        )
-
-
-# --- resampling -------------------------------------------------------------------------------
-
-
-def resample_tracks(
-    vehicle_id: np.ndarray,
-    frame: np.ndarray,
-    interpolated: np.ndarray,
-    nearest: np.ndarray,
-    frame_rate: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Resample tracks recorded at ``frame_rate`` Hz onto the 10 Hz grid.
-
-    Inputs, R rows sorted by vehicle with strictly increasing frames within a vehicle:
-    ``vehicle_id`` (R,), ``frame`` (R,) original frame numbers (time frame / frame_rate),
-    ``interpolated`` (R, A) columns interpolated linearly in time, ``nearest`` (R, B) columns
-    taken from the nearest original frame (the earlier one on a tie).
-    Returns, for the Q grid points: values (Q, A), nearest values (Q, B), vehicle ids (Q,),
-    10 Hz frames (Q,) = round(t / DT). Grid points between two original frames that are not
-    consecutive (a hole in the track) are left out.
-    """
-    n = len(frame)
-    assert interpolated.shape[0] == n and nearest.shape[0] == n, (interpolated.shape, nearest.shape)
-    steps_per_frame = 1.0 / (DT * frame_rate)  # 10 Hz steps per original frame
-    frames_per_step = DT * frame_rate  # original frames per 10 Hz step
-    starts = np.flatnonzero(np.r_[True, vehicle_id[1:] != vehicle_id[:-1]])
-    ends = np.r_[starts[1:], n] - 1
-    k0 = np.ceil(frame[starts] * steps_per_frame - _TIME_TOL).astype(np.int64)
-    k1 = np.floor(frame[ends] * steps_per_frame + _TIME_TOL).astype(np.int64)
-    counts = np.maximum(k1 - k0 + 1, 0)
-    track = np.repeat(np.arange(len(starts)), counts)
-    first_of_track = np.repeat(np.cumsum(counts) - counts, counts)
-    k = k0[track] + np.arange(counts.sum()) - first_of_track
-
-    # Position of each grid point in original frames, and the last row at or before it.
-    s = k * frames_per_step
-    track_of_row = np.repeat(np.arange(len(starts)), ends - starts + 1)
-    span = int(frame.max() - frame.min()) + 2
-    row_key = track_of_row * span + (frame - frame.min())
-    query = track * span + (np.floor(s + _TIME_TOL).astype(np.int64) - frame.min())
-    left = np.searchsorted(row_key, query, side="right") - 1
-    right = np.minimum(left + 1, ends[track])
-    frac = s - frame[left]
-    frac[np.abs(frac) < _TIME_TOL] = 0.0
-    hop = frame[right] - frame[left]
-    keep = (frac == 0.0) | (hop == 1)
-    left, right, frac = left[keep], right[keep], frac[keep]
-    w = frac[:, None]  # kept points lie on a frame or between consecutive frames
-    values = (1.0 - w) * interpolated[left] + w * interpolated[right]
-    picked = np.where(w[:, 0] > 0.5, right, left)
-    return values, nearest[picked], vehicle_id[left], k[keep]

@@ -7,21 +7,28 @@ Formats, told apart by the first non-blank line of the file:
   names with ``v_length`` in lower case, then O_Zone, D_Zone, Int_ID, Section_ID, Direction,
   Movement, and Location last). It holds every location and period in no particular order,
   reuses Vehicle_ID across them and repeats rows. Rows are kept where Location matches
-  ``location`` (case, spaces and dashes ignored: "us-101" = "US101") and the local clock time
-  of Global_Time lies in ``[start, end)``. Where Frame_ID is present, ``Global_Time - 100 *
-  Frame_ID`` is constant within one original period file, so rows of a neighbouring period
-  that overlap the time window are recognised by it and dropped.
+  ``location`` (case, spaces and dashes ignored: "us-101" = "US101").
 - ``subset``: any other file with a header naming at least Vehicle_ID, Frame_ID or
   Global_Time, Local_X and Local_Y; names are matched ignoring case and punctuation, and the
-  aliases of :data:`COLUMN_ALIASES` are accepted. Like ``original``, it is one period, so
-  ``location``, ``start`` and ``end`` are not used, and frames must be in order in the file.
+  aliases of :data:`COLUMN_ALIASES` are accepted. Frames must be in order in the file.
 
-Conversions (SPEC 0 and 2.1): feet -> metres; x = Local_X (lateral, grows to the right);
-y = Local_Y - length / 2 (Local_Y is the front centre); frame = Frame_ID, or Global_Time (ms)
-/ 100 counted from the earliest time of the period; lane = Lane_ID, or, without it, inferred
-from Local_X with ``lane_boundaries_ft`` (points off the lanes are dropped; a vehicle that
-leaves the lanes and comes back keeps its longest stretch on them). All lanes, ramps
-included, stay in the table: excluding ramp lanes is the lane-change stage's job.
+Any of them may be compressed as downloaded (``X.gz``, or a member of ``X.zip``; see
+:mod:`unpred.data.readers.archives`).
+
+Periods: in every file with Global_Time, rows are kept where the local clock time of
+Global_Time lies in ``[start, end)`` (a file may hold several periods, or a whole morning).
+Where Frame_ID is present too, ``Global_Time - 100 * Frame_ID`` is constant within one original
+period file, so rows of a neighbouring period that overlap the time window are recognised by
+it and dropped. A file without Global_Time is one period: ``start``/``end`` are not applied,
+with a warning. ``location`` is used only by files with a Location column.
+
+Conversions (docs/method/conventions.md, docs/method/data.md): feet -> metres; x = Local_X
+(lateral, grows to the right); y = Local_Y - length / 2 (Local_Y is the front centre); frame =
+Frame_ID, or Global_Time (ms) / 100 counted from the earliest time of the period; lane =
+Lane_ID, or, without it, inferred from Local_X with ``lane_boundaries_ft`` (points off the
+lanes are dropped; a vehicle that leaves the lanes and comes back keeps its longest stretch on
+them). All lanes, ramps included, stay in the table: excluding ramp lanes is the lane-change
+stage's job.
 
 A real period is about 1.5 million rows; the file is parsed by pandas' C engine in chunks of
 :data:`CHUNK_ROWS` rows, so that a multi-gigabyte data.gov file is filtered as it is read.
@@ -33,14 +40,15 @@ import logging
 import re
 import zoneinfo
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
 
 from unpred.data.lanes import OUTSIDE, check_boundaries, infer_lanes
+from unpred.data.readers.archives import READ_ERRORS, TextSource, open_source
 from unpred.data.report import DataReport
 from unpred.data.tracks import FEET, check_plausible_units, finalize_tracks
 from unpred.utils.errors import ConfigError, DataError
@@ -160,8 +168,51 @@ class _Window:
     def active(self) -> bool:
         return self.start_ms is not None or self.end_ms is not None
 
+    def describe(self) -> str:
+        """``"07:50:00-08:05:00 (America/Los_Angeles)"``, open ends written as ``...``."""
+        ends = ["..." if ms is None else _clock_text(ms) for ms in (self.start_ms, self.end_ms)]
+        return f"{ends[0]}-{ends[1]} ({self.timezone})"
 
-def read_ngsim(
+
+@dataclass
+class _Seen:
+    """What the filters saw while reading, for the message when nothing is left."""
+
+    locations: set[str] = field(default_factory=set)
+    first_time_ms: int | None = None
+    last_time_ms: int | None = None
+
+    def times(self, global_time_ms: np.ndarray) -> None:
+        if global_time_ms.size == 0:
+            return
+        first, last = int(global_time_ms.min()), int(global_time_ms.max())
+        self.first_time_ms = first if self.first_time_ms is None else min(self.first_time_ms, first)
+        self.last_time_ms = last if self.last_time_ms is None else max(self.last_time_ms, last)
+
+
+@dataclass(frozen=True)
+class PeriodTable:
+    """One period as read: the canonical table and the clock of its frames."""
+
+    tracks: pd.DataFrame
+    """The canonical raw tracks table (:mod:`unpred.data.tracks`)."""
+    time_origin_ms: int | None
+    """Global_Time (ms) of frame 0, so a row's Global_Time is ``time_origin_ms + 100 frame``;
+    None for a file without Global_Time, whose frames are then its only clock."""
+
+    def row_times_ms(self) -> np.ndarray:
+        """``(N,)`` int64 Global_Time of each row of :attr:`tracks` (ms)."""
+        if self.time_origin_ms is None:
+            raise ValueError("this period's file has no Global_Time")
+        return self.time_origin_ms + FRAME_MS * self.tracks["frame"].to_numpy(dtype=np.int64)
+
+
+def read_ngsim(path: str | Path, **options: Any) -> pd.DataFrame:
+    """The canonical table of one NGSIM period: :func:`read_ngsim_period` without its clock."""
+    return read_ngsim_period(path, **options).tracks
+
+
+def read_ngsim_period(
     path: str | Path,
     *,
     dataset: str,
@@ -174,32 +225,40 @@ def read_ngsim(
     timezone: str = "America/Los_Angeles",
     default_length_m: float = 4.5,
     max_gap_frames: int = 10,
-) -> pd.DataFrame:
+    member: str | None = None,
+) -> PeriodTable:
     """Read one NGSIM period into the canonical raw tracks table (:mod:`unpred.data.tracks`).
 
     Args:
-        path: an original ``.txt``, the data.gov combined CSV, or a CSV export.
+        path: an original ``.txt``, the data.gov combined CSV, or a CSV export; plain, ``.gz``
+            or inside a ``.zip``.
         dataset, period: the keys written into every row ("us101", "t0").
         report: counts of rows dropped and repaired go under stage ``read``.
         lane_boundaries_ft: lane edges in feet (lane 1 = leftmost), used only without Lane_ID.
-        location, start, end: for files with a Location column: which location, and the local
-            clock times ``"HH:MM"`` of the period ``[start, end)``.
+        location: for files with a Location column, which location.
+        start, end: local clock times ``"HH:MM"`` of the period ``[start, end)``, applied to
+            every file with Global_Time.
         timezone: the zone of those clock times.
         default_length_m: vehicle length where the file has none.
         max_gap_frames: longest run of missing frames that is interpolated.
+        member: the file to read inside a ``.zip`` archive (see
+            :mod:`unpred.data.readers.archives` for the choice without it).
 
     Returns:
-        The canonical table, one row per (vehicle, frame), sorted by vehicle then frame.
+        The table, one row per (vehicle, frame), sorted by vehicle then frame, and the
+        Global_Time of its frame 0.
 
     Raises:
         DataError: bad input, naming the file, the line and the column.
         ConfigError: arguments that cannot work with this file.
     """
-    source = str(path)
     path = Path(path)
-    _refuse_non_file(path, source)
+    _refuse_non_file(path, str(path))
     window = _parse_window(start, end, timezone)
-    layout = _detect_layout(path, source)
+    text = open_source(path, member)
+    source = text.name
+    _refuse_highd_name(text.file_name, source)
+    layout = _detect_layout(text)
     log.info("reading %s as NGSIM %s format", source, layout.kind)
     if "Lane_ID" not in layout.columns:
         if lane_boundaries_ft is None:
@@ -208,13 +267,21 @@ def read_ngsim(
                 "Local_X"
             )
         check_boundaries(lane_boundaries_ft)  # before the file is read, not after
-    if layout.kind != "datagov" and (location is not None or window.active):
-        log.debug("%s has no Location column: location/start/end are not used", source)
+    if layout.kind != "datagov" and location is not None:
+        log.debug("%s has no Location column: location is not used", source)
+    if window.active and "Global_Time" not in layout.columns and layout.kind != "datagov":
+        log.warning(
+            "%s has no Global_Time: start/end %s are not applied, the whole file is period %s",
+            source,
+            window.describe(),
+            period,
+        )
+        window = _Window(None, None, timezone)
 
-    rows, lines = _read_rows(path, source, layout, location, window, report)
+    rows, lines = _read_rows(text, layout, location, window, report)
     rows, lines = _drop_duplicates(rows, lines, layout, report)
     _check_values(rows, lines, layout, source)
-    if layout.kind == "datagov":
+    if layout.kind == "datagov" or window.active:
         rows, lines = _one_period(rows, lines, layout, source, window, report)
     table = _to_canonical(
         rows,
@@ -234,9 +301,10 @@ def read_ngsim(
     tracks = finalize_tracks(
         table, source=source, report=report, max_gap_frames=max_gap_frames, row_numbers=lines
     )
-    if "Lane_ID" not in layout.columns:
+    lanes_inferred = "Lane_ID" not in layout.columns
+    if lanes_inferred:
         tracks = _keep_on_lanes(tracks, source, lane_boundaries_ft, report)
-    check_plausible_units(tracks, source=source, unit="feet")
+    check_plausible_units(tracks, source=source, unit="feet", lanes_from_positions=lanes_inferred)
     log.info(
         "%s: %d rows, %d vehicles (%s %s)",
         source,
@@ -245,7 +313,29 @@ def read_ngsim(
         dataset,
         period,
     )
-    return tracks
+    return PeriodTable(tracks, _time_origin(rows, layout))
+
+
+def _time_origin(rows: pd.DataFrame, layout: _Layout) -> int | None:
+    """Global_Time (ms) of frame 0 of the period read from ``rows`` (None without it)."""
+    if "Global_Time" not in layout.columns:
+        return None
+    time = rows[layout.columns["Global_Time"]].to_numpy().astype(np.int64)
+    if "Frame_ID" not in layout.columns:
+        return int(time.min())  # frames are counted from the earliest time (see _frames)
+    frame = rows[layout.columns["Frame_ID"]].to_numpy().astype(np.int64)
+    return int(np.round(np.median(time - FRAME_MS * frame)))
+
+
+def _clock_text(ms_after_midnight: int) -> str:
+    seconds = ms_after_midnight // 1000
+    return f"{seconds // 3600:02d}:{seconds // 60 % 60:02d}:{seconds % 60:02d}"
+
+
+def local_time_text(global_time_ms: int, timezone: str) -> str:
+    """An epoch time (ms) as local date and clock time, to the tenth of a second."""
+    t = pd.Timestamp(global_time_ms, unit="ms", tz="UTC").tz_convert(timezone)
+    return f"{t.strftime('%Y-%m-%d %H:%M:%S')}.{t.microsecond // 100_000}"
 
 
 # --- format detection -------------------------------------------------------------------
@@ -263,25 +353,31 @@ def _refuse_non_file(path: Path, source: str) -> None:
         raise DataError("is a folder, not an NGSIM trajectory file", file=source)
     if not path.exists():
         raise DataError("no such file", file=source)
-    if HIGHD_FILE.match(path.name):
-        raise DataError(
-            "this is a highD file, not NGSIM: read it with the highD reader (reader: highd)",
-            file=source,
-        )
     if path.stat().st_size == 0:
         raise DataError("empty file", file=source)
 
 
-def _first_line(path: Path, source: str) -> tuple[int, str]:
+def _refuse_highd_name(file_name: str, source: str) -> None:
+    if HIGHD_FILE.match(file_name):
+        raise DataError(
+            "this is a highD file, not NGSIM: read it with the highD reader (reader: highd)",
+            file=source,
+        )
+
+
+def _first_line(text: TextSource) -> tuple[int, str]:
     """``(index, text)`` of the first non-blank line (index 0-based); DataError if none."""
     try:
-        with path.open(encoding="utf-8") as f:
-            for index, text in enumerate(f):
-                if text.strip():
-                    return index, text.strip()
+        with text.open() as stream:
+            for index, raw in enumerate(stream):
+                line = raw.decode("utf-8")
+                if line.strip():
+                    return index, line.strip()
     except UnicodeDecodeError as err:
-        raise DataError("not a UTF-8 text file", file=source) from err
-    raise DataError("empty file (only blank lines)", file=source)
+        raise DataError("not a UTF-8 text file", file=text.name) from err
+    except READ_ERRORS as err:
+        raise DataError(f"cannot read the compressed file ({err})", file=text.name) from err
+    raise DataError("empty file (only blank lines)", file=text.name)
 
 
 def _is_number(token: str) -> bool:
@@ -302,9 +398,10 @@ _ALIAS_TO_COLUMN = {
 }
 
 
-def _detect_layout(path: Path, source: str) -> _Layout:
+def _detect_layout(text_source: TextSource) -> _Layout:
     """Tell the format from the first non-blank line and map the columns this reader uses."""
-    index, text = _first_line(path, source)
+    source = text_source.name
+    index, text = _first_line(text_source)
     sep = "," if "," in text else r"\s+"
     tokens = [t.strip().strip("\"'") for t in (text.split(",") if sep == "," else text.split())]
     if all(_is_number(t) for t in tokens if t):
@@ -319,7 +416,8 @@ def _detect_layout(path: Path, source: str) -> _Layout:
         return _Layout("original", sep, index, False, ORIGINAL_COLUMNS, columns)
 
     try:
-        names = pd.read_csv(path, sep=sep, skiprows=index, nrows=0).columns
+        with text_source.open() as stream:
+            names = pd.read_csv(stream, sep=sep, skiprows=index, nrows=0, encoding="utf-8").columns
     except (pd.errors.ParserError, ValueError) as err:
         raise DataError(f"cannot read the header: {err}", file=source, row=index + 1) from err
     named = tuple(str(n) for n in names if not str(n).startswith("Unnamed:"))
@@ -397,33 +495,35 @@ def _parse_window(start: str | None, end: str | None, timezone: str) -> _Window:
 # --- parsing ------------------------------------------------------------------------------
 
 
-def _chunks(path: Path, source: str, layout: _Layout) -> Iterator[tuple[pd.DataFrame, np.ndarray]]:
+def _chunks(text: TextSource, layout: _Layout) -> Iterator[tuple[pd.DataFrame, np.ndarray]]:
     """Chunks of the file with each row's 1-based line number; blank lines are dropped."""
-    reader = pd.read_csv(
-        path,
-        sep=layout.sep,
-        engine="c",
-        skiprows=layout.skiprows,
-        header=0 if layout.has_header else None,
-        names=None if layout.has_header else list(ORIGINAL_COLUMNS),
-        # Only unnamed columns (a saved index) are left out: with usecols, pandas would also
-        # ignore surplus fields on a line instead of reporting them.
-        usecols=list(layout.file_columns) if layout.has_unnamed else None,
-        # Never take the first column as an index when a line ends with a delimiter.
-        index_col=False,
-        # Blank lines stay as all-NaN rows so that the row index counts file lines.
-        skip_blank_lines=False,
-        chunksize=CHUNK_ROWS,
-        # A stray text value is located and reported by the numeric check; reading whole
-        # chunks at once keeps pandas from guessing types per block and warning about it.
-        low_memory=False,
-        encoding="utf-8",
-    )
+    source = text.name
     try:
-        for chunk in reader:
-            lines = chunk.index.to_numpy() + layout.first_data_line
-            filled = chunk.notna().any(axis=1).to_numpy()
-            yield chunk[filled], lines[filled]
+        with text.open() as stream:
+            reader = pd.read_csv(
+                stream,
+                sep=layout.sep,
+                engine="c",
+                skiprows=layout.skiprows,
+                header=0 if layout.has_header else None,
+                names=None if layout.has_header else list(ORIGINAL_COLUMNS),
+                # Only unnamed columns (a saved index) are left out: with usecols, pandas would
+                # also ignore surplus fields on a line instead of reporting them.
+                usecols=list(layout.file_columns) if layout.has_unnamed else None,
+                # Never take the first column as an index when a line ends with a delimiter.
+                index_col=False,
+                # Blank lines stay as all-NaN rows so that the row index counts file lines.
+                skip_blank_lines=False,
+                chunksize=CHUNK_ROWS,
+                # A stray text value is located and reported by the numeric check; reading
+                # whole chunks at once keeps pandas from guessing types per block and warning.
+                low_memory=False,
+                encoding="utf-8",
+            )
+            for chunk in reader:
+                lines = chunk.index.to_numpy() + layout.first_data_line
+                filled = chunk.notna().any(axis=1).to_numpy()
+                yield chunk[filled], lines[filled]
     except pd.errors.ParserError as err:
         match = re.search(r"line (\d+)", str(err))
         row = int(match.group(1)) if match else None
@@ -434,25 +534,27 @@ def _chunks(path: Path, source: str, layout: _Layout) -> Iterator[tuple[pd.DataF
         ) from err
     except UnicodeDecodeError as err:
         raise DataError("not a UTF-8 text file", file=source) from err
+    except READ_ERRORS as err:
+        raise DataError(f"cannot read the compressed file ({err})", file=source) from err
 
 
 def _read_rows(
-    path: Path,
-    source: str,
+    text: TextSource,
     layout: _Layout,
     location: str | None,
     window: _Window,
     report: DataReport,
 ) -> tuple[pd.DataFrame, np.ndarray]:
     """All kept rows (file columns, used ones numeric) and their lines ``(M,)``."""
+    source = text.name
     used = [layout.columns[c] for c in COLUMN_ALIASES if c in layout.columns and c != "Location"]
     kept, kept_lines = [], []
-    locations_seen: set[str] = set()
-    for chunk, lines in _chunks(path, source, layout):
+    seen = _Seen()
+    for chunk, lines in _chunks(text, layout):
         report.count("read", "rows_in_file", len(chunk))
         if layout.kind == "datagov":
-            chunk, lines = _select_location(chunk, lines, layout, location, locations_seen, report)
-            chunk, lines = _select_window(chunk, lines, layout, source, window, report)
+            chunk, lines = _select_location(chunk, lines, layout, location, seen, report)
+        chunk, lines = _select_window(chunk, lines, layout, source, window, seen, report)
         _to_numeric(chunk, used, lines, source)
         kept.append(chunk)
         kept_lines.append(lines)
@@ -462,7 +564,7 @@ def _read_rows(
         rows = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame()
         lines = np.concatenate(kept_lines) if kept_lines else np.zeros(0, dtype=np.int64)
     if rows.empty:
-        raise DataError(_no_rows_message(layout, location, window, locations_seen), file=source)
+        raise DataError(_no_rows_message(layout, location, window, seen), file=source)
     if layout.kind == "datagov" and location is None:
         names = rows[layout.columns["Location"]].astype(str).unique()
         if len(names) > 1:
@@ -470,13 +572,20 @@ def _read_rows(
     return rows, lines
 
 
-def _no_rows_message(layout: _Layout, location: str | None, window: _Window, seen: set[str]) -> str:
-    if layout.kind != "datagov":
-        return "no data rows"
-    what = f"no rows for location {location!r}" if location is not None else "no rows"
+def _no_rows_message(layout: _Layout, location: str | None, window: _Window, seen: _Seen) -> str:
+    if layout.kind == "datagov":
+        what = f"no rows for location {location!r}" if location is not None else "no rows"
+    else:
+        what = "no data rows"
     if window.active:
-        what += f" in the time window ({window.timezone})"
-    return f"{what}; the file holds locations {sorted(seen)}"
+        what += f" in the time window {window.describe()}"
+        if seen.first_time_ms is not None and seen.last_time_ms is not None:
+            first = local_time_text(seen.first_time_ms, window.timezone)
+            last = local_time_text(seen.last_time_ms, window.timezone)
+            what += f"; Global_Time runs from {first} to {last} there"
+    if layout.kind == "datagov":
+        what += f"; the file holds locations {sorted(seen.locations)}"
+    return what
 
 
 def _select_location(
@@ -484,11 +593,11 @@ def _select_location(
     lines: np.ndarray,
     layout: _Layout,
     location: str | None,
-    seen: set[str],
+    seen: _Seen,
     report: DataReport,
 ) -> tuple[pd.DataFrame, np.ndarray]:
     codes, names = pd.factorize(chunk[layout.columns["Location"]])
-    seen.update(str(n) for n in names)
+    seen.locations.update(str(n) for n in names)
     if location is None:
         return chunk, lines
     wanted = np.array([_key(n) == _key(location) for n in names] + [False])
@@ -503,6 +612,7 @@ def _select_window(
     layout: _Layout,
     source: str,
     window: _Window,
+    seen: _Seen,
     report: DataReport,
 ) -> tuple[pd.DataFrame, np.ndarray]:
     if not window.active or chunk.empty:
@@ -516,7 +626,9 @@ def _select_window(
     column = layout.columns["Global_Time"]
     _to_numeric(chunk, [column], lines, source)
     _require_present(chunk, lines, column, source)
-    keep = window.contains(chunk[column].to_numpy().astype(np.int64))
+    time = chunk[column].to_numpy().astype(np.int64)
+    seen.times(time)
+    keep = window.contains(time)
     report.count("read", "rows_outside_time_window", int((~keep).sum()))
     return chunk[keep], lines[keep]
 

@@ -1,22 +1,22 @@
-"""Every knob of the synthetic world, with its default and unit, built from a plain dict.
+"""Every knob of the synthetic world, with its default and unit.
 
-:class:`SyntheticConfig` is what ``conf/data/synthetic.yaml``'s ``generator:`` section is
-turned into. Unknown keys and values that cannot work raise :class:`ConfigError` with the
-key's name, so a typo in an override does not silently fall back to a default.
+:class:`SyntheticConfig` is the schema of ``data.generator`` (conf/data/synthetic.yaml): the
+commands compose it, so an unknown key or a value of the wrong type fails before anything
+runs, and ``unpred.utils.options.build(SyntheticConfig, mapping, "data.generator")`` builds
+it from a mapping. Values that cannot work raise :class:`ConfigError` with the key's name.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from unpred.utils.errors import ConfigError
 
 
-@dataclass(frozen=True)
+@dataclass
 class PeriodConfig:
     """Traffic demand of one period.
 
@@ -143,38 +143,24 @@ class SyntheticConfig:
     start_time_ms: int = 1118847000000  # Global_Time of frame 1 of the first period
     period_spacing_ms: int = 900000  # periods follow one another every 15 minutes
 
-    @classmethod
-    def from_dict(cls, values: Mapping[str, Any] | None) -> SyntheticConfig:
-        """Build from the ``generator`` dict (plain or OmegaConf); unknown keys are an error."""
-        values = _plain(values or {})
-        if not isinstance(values, dict):
-            raise ConfigError(f"data.generator must be a mapping, got {type(values).__name__}")
-        known = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(values) - set(known))
-        if unknown:
-            raise ConfigError(
-                f"data.generator: unknown key(s) {unknown}; known keys: {sorted(known)}"
-            )
-        kwargs: dict[str, Any] = {}
-        for name, value in values.items():
-            if name == "periods":
-                kwargs[name] = _periods_from(value)
-            elif name == "global_origin_ft":
-                kwargs[name] = tuple(float(v) for v in value)
-            else:
-                kwargs[name] = _coerce(name, value, known[name].default)
-        config = cls(**kwargs)
-        config.validate()
-        return config
+    def __post_init__(self) -> None:
+        # A mapping built through OmegaConf gives lists; the field is a pair.
+        object.__setattr__(self, "global_origin_ft", tuple(self.global_origin_ft))
+        self.validate()
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict that :meth:`from_dict` turns back into an equal config."""
+        """Plain JSON-able dict that ``build(SyntheticConfig, ...)`` turns back into an equal
+        config."""
         out = dataclasses.asdict(self)
         out["global_origin_ft"] = list(self.global_origin_ft)
         return out
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` for a value the generator cannot work with."""
+        for item in dataclasses.fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"data.generator.{item.name} must be finite, got {value!r}")
         positive = (
             "duration_s", "lane_width_m", "recorded_length_m", "warmup_length_m",
             "exit_length_m", "car_length_mean_m", "car_width_mean_m", "truck_width_m",
@@ -236,55 +222,3 @@ class SyntheticConfig:
                 raise ConfigError(
                     f"data.generator.periods: period name {name!r} is not a file-safe word"
                 )
-
-
-def _plain(values: Any) -> Any:
-    """OmegaConf containers to plain dicts/lists, without importing OmegaConf when unused."""
-    if type(values).__module__.startswith("omegaconf"):
-        from omegaconf import OmegaConf
-
-        return OmegaConf.to_container(values, resolve=True)
-    return values
-
-
-def _coerce(name: str, value: Any, default: Any) -> Any:
-    """Check ``value`` against the type of the field's default, converting int to float."""
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"data.generator.{name} must be true or false, got {value!r}")
-        return value
-    if isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"data.generator.{name} must be an integer, got {value!r}")
-        return value
-    if isinstance(default, float):
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"data.generator.{name} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ConfigError(f"data.generator.{name} must be finite, got {value!r}")
-        return float(value)
-    return value
-
-
-def _periods_from(value: Any) -> dict[str, PeriodConfig]:
-    if not isinstance(value, Mapping):
-        raise ConfigError("data.generator.periods must map period names to {inflow_veh_h, ...}")
-    periods = {}
-    allowed = {f.name for f in dataclasses.fields(PeriodConfig)}
-    for name, spec in value.items():
-        if not isinstance(spec, Mapping):
-            raise ConfigError(f"data.generator.periods.{name} must be a mapping")
-        unknown = sorted(set(spec) - allowed)
-        if unknown:
-            raise ConfigError(f"data.generator.periods.{name}: unknown key(s) {unknown}")
-        if "inflow_veh_h" not in spec:
-            raise ConfigError(f"data.generator.periods.{name}: inflow_veh_h is required")
-        try:
-            speed = spec.get("bottleneck_speed_mps")
-            periods[str(name)] = PeriodConfig(
-                inflow_veh_h=float(spec["inflow_veh_h"]),
-                bottleneck_speed_mps=None if speed is None else float(speed),
-            )
-        except (TypeError, ValueError) as err:
-            raise ConfigError(f"data.generator.periods.{name}: {err}") from err
-    return periods

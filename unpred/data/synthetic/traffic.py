@@ -1,7 +1,7 @@
 """Microscopic traffic on a straight multi-lane road: IDM, MOBIL, erratic drivers, one period.
 
 Notation: n vehicles on the road; vehicle i has its centre at (x_i lateral, y_i
-longitudinal; SPEC 0 axes), speed v_i and a lane. Lane l (1 = leftmost) spans
+longitudinal; docs/method/conventions.md axes), speed v_i and a lane. Lane l (1 = leftmost) spans
 x in [(l-1) w, l w]; y = 0 is the start of the recorded section. The loop runs over time
 steps only; within a step everything is a numpy operation over all vehicles, which are the
 columns of one matrix (rows named below), so that removing and adding vehicles is one

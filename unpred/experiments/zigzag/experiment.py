@@ -200,7 +200,7 @@ def run_zigzag(
     if not rewards:
         raise ConfigError("run_zigzag needs at least one reward")
     planner = _planner_config(planner_config)
-    z_cfg = ZConfig.from_dict(zconfig)
+    z_cfg = build(ZConfig, zconfig, "predictor.z")
     slot = cfg.slot_index
     lead = z_cfg.n_steps + predictor.sampling.history_frames
     index = pick_scenario(scenes, tracks, slot, lead, cfg.scenario)
