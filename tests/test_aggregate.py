@@ -2,13 +2,15 @@
 
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
+from app_helpers import (
+    assert_bad_input_names_the_key,
+    assert_cfg_job_shows_every_key,
+    assert_python_m_refuses_a_typo,
+    run_in_process,
+)
 from hydra import compose, initialize_config_dir
 
 from unpred.experiments.aggregate import (
@@ -23,19 +25,15 @@ from unpred.experiments.aggregate import (
 )
 from unpred.utils.cli import CONF_DIR
 from unpred.utils.errors import ConfigError
-from unpred.utils.hydra_app import run_app
 
 T_P = "reward.feature_config.t_p"
 C = "reward.feature_config.c"
-REPO = Path(__file__).resolve().parent.parent
-QUIET = ("hydra/job_logging=none", "hydra/hydra_logging=none")
-"""Hydra leaves the test process's logging alone."""
 
 
 def command(tmp_path, *overrides: str) -> int:
     """Exit status of ``python -m unpred.experiments.aggregate OVERRIDES``, run in-process
     (Hydra's own files in tmp_path/hydra)."""
-    return run_app(main, [*overrides, f"hydra.run.dir={tmp_path / 'hydra'}", *QUIET])
+    return run_in_process(main, tmp_path, *overrides)
 
 
 def make_job(root, num, overrides, metrics=None, raw_metrics=None):
@@ -198,42 +196,32 @@ def test_bad_folders_exit_with_code_2(tmp_path, capsys):
 
 
 def test_bad_keys_are_bad_input_naming_the_key(sweep, tmp_path, capsys):
-    for overrides, named in (
-        ((f"multirun_dir={sweep}", "metrc=test/mee_wplus"), "'metrc'"),  # fails at composition
-        ((f"multirun_dir={sweep}", "+metrc=test/mee_wplus"), "metrc"),
-        (("metric=test/mee_wplus",), "multirun_dir"),  # left ???
-    ):
-        assert command(tmp_path, *overrides) == 2, overrides
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and named in err[0], (overrides, err)
+    assert_bad_input_names_the_key(
+        command,
+        tmp_path,
+        capsys,
+        (
+            ((f"multirun_dir={sweep}", "metrc=test/mee_wplus"), "'metrc'"),  # fails at composition
+            ((f"multirun_dir={sweep}", "+metrc=test/mee_wplus"), "metrc"),
+            (("metric=test/mee_wplus",), "multirun_dir"),  # left ???
+        ),
+    )
     assert not (sweep / "best.json").exists()
 
 
 def test_the_command_shows_every_key_and_keeps_hydra_files_out_of_the_sweep(tmp_path, capsys):
-    assert command(tmp_path, "--cfg", "job") == 0
-    shown = capsys.readouterr().out
-    assert all(f"{key}:" in shown for key in AggregateConfig.__dataclass_fields__)
+    assert_cfg_job_shows_every_key(command, tmp_path, capsys, AggregateConfig)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(CONFIG_NAME, overrides=["multirun_dir=m"], return_hydra_config=True)
     assert cfg.hydra.run.dir.startswith("outputs/aggregate/")
     assert cfg.metric == "train/mee_wplus" and cfg.out is None
 
 
+@pytest.mark.slow
 def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "unpred.experiments.aggregate", "multirun=m"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={
-            **os.environ,
-            "OMP_NUM_THREADS": "1",
-            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
-        },
+    assert_python_m_refuses_a_typo(
+        "unpred.experiments.aggregate",
+        ["multirun=m"],
+        tmp_path,
+        "error: Could not override 'multirun': Key 'multirun' not in 'AggregateConfig'",
     )
-    assert result.returncode == 2, result.stderr
-    assert result.stderr.strip().splitlines() == [
-        "error: Could not override 'multirun': Key 'multirun' not in 'AggregateConfig'"
-    ]
-    assert not any(tmp_path.iterdir()), "nothing written into the current folder"

@@ -5,6 +5,7 @@ import dataclasses
 from pathlib import Path
 
 import pytest
+from app_helpers import SWEPT, run_python
 from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -271,43 +272,19 @@ def test_the_composed_config_holds_every_field_with_its_default():
     assert resolved["irl_bootstrap"]["confidence"] == 0.95
 
 
+@pytest.mark.slow
 def test_cfg_job_prints_every_key(tmp_path):
-    import subprocess
-    import sys
-
-    repo = Path(CONF_DIR).parent
-    out = subprocess.run(
-        [sys.executable, "train.py", "--cfg", "job"],
-        cwd=repo,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    out = run_python("train.py", "--cfg", "job", timeout=120)
     assert out.returncode == 0, out.stderr
     printed = OmegaConf.to_container(OmegaConf.create(out.stdout))
     assert not _field_paths(TrainConfig, "") - _config_paths(printed)
     assert "erratic_gap_shrink_m2" in out.stdout and "label_z_m" in out.stdout
-    typo = subprocess.run(
-        [sys.executable, "train.py", "planner.max_itr=10", "--cfg", "job"],
-        cwd=repo,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    typo = run_python("train.py", "planner.max_itr=10", "--cfg", "job", timeout=120)
     assert typo.returncode == 2 and "planner.max_itr" in typo.stderr
     assert "Traceback" not in typo.stderr
 
 
 # --- sweeps as configs ---------------------------------------------------------------------
-
-SWEPT = {
-    "features.t_p",
-    "features.t_f",
-    "features.c",
-    "features.c_p",
-    "features.c_f",
-    "preprocess.smoothing_s",
-}
 
 
 def sweep_params(name: str):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -294,16 +293,6 @@ def test_input_errors_name_what_is_wrong():
         fit_irl(G, Hs, IRLConfig(theta_init=[1.0, 1.0]))
     with pytest.raises(ConfigError, match="irl.regularization: Key .regularization. not in"):
         build(IRLConfig, {"regularization": "fixed"}, "irl")
-
-
-def test_config_file_builds_the_config():
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
-
-    conf = OmegaConf.load(Path(__file__).parents[1] / "conf" / "irl" / "laplace.yaml")
-    assert isinstance(instantiate(conf), IRLConfig)
-    values = {k: v for k, v in conf.items() if k != "_target_"}
-    assert build(IRLConfig, values, "irl") == IRLConfig()
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")

@@ -6,27 +6,26 @@ its rule, its report and its command line on small metrics files.
 """
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from app_helpers import (
+    assert_bad_input_names_the_key,
+    assert_cfg_job_shows_every_key,
+    assert_python_m_refuses_a_typo,
+    run_in_process,
+)
 from hydra import compose, initialize_config_dir
 
 from unpred.experiments.known_answer import CONFIG_NAME, KnownAnswerConfig, check, main
 from unpred.utils.cli import CONF_DIR
-from unpred.utils.hydra_app import run_app
-
-REPO = Path(__file__).resolve().parent.parent
-QUIET = ("hydra/job_logging=none", "hydra/hydra_logging=none")
-"""Hydra leaves the test process's logging alone."""
 
 
 def command(tmp_path, *overrides: str) -> int:
     """Exit status of ``python -m unpred.experiments.known_answer OVERRIDES``, run in-process
     (Hydra's own files in tmp_path)."""
-    return run_app(main, [*overrides, f"hydra.run.dir={tmp_path / 'hydra'}", *QUIET])
+    return run_in_process(main, tmp_path, *overrides)
 
 
 def write_metrics(
@@ -146,53 +145,40 @@ def test_check_names_a_folder_without_metrics(tmp_path, capsys):
 def test_bad_keys_and_values_are_bad_input_naming_the_key(tmp_path, capsys):
     a = write_metrics(tmp_path / "on", (0.001, 0.004))
     folders = (f"effect_on={a}", f"effect_off={a}")
-    for overrides, named in (
-        ((*folders, "statistc=mean"), "'statistc'"),  # typo: fails at composition
-        ((*folders, "+statistc=mean"), "statistc"),  # even when appended
-        ((*folders, "statistic=mode"), "statistic: 'mode'"),
-        ((f"effect_on={a}",), "effect_off"),  # left ???
-    ):
-        assert command(tmp_path, *overrides) == 2, overrides
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and named in err[0], (overrides, err)
+    assert_bad_input_names_the_key(
+        command,
+        tmp_path,
+        capsys,
+        (
+            ((*folders, "statistc=mean"), "'statistc'"),  # typo: fails at composition
+            ((*folders, "+statistc=mean"), "statistc"),  # even when appended
+            ((*folders, "statistic=mode"), "statistic: 'mode'"),
+            ((f"effect_on={a}",), "effect_off"),  # left ???
+        ),
+    )
 
 
 def test_the_command_shows_every_key_and_keeps_hydra_files_out_of_the_current_folder(
     tmp_path, capsys
 ):
-    assert command(tmp_path, "--cfg", "job") == 0
-    shown = capsys.readouterr().out
-    assert all(f"{key}:" in shown for key in KnownAnswerConfig.__dataclass_fields__)
+    assert_cfg_job_shows_every_key(command, tmp_path, capsys, KnownAnswerConfig)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(CONFIG_NAME, return_hydra_config=True)
     assert cfg.hydra.run.dir.startswith("outputs/known_answer/")
     assert cfg.hydra.job.name == "known_answer"
 
 
+@pytest.mark.slow
 def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "unpred.experiments.known_answer", "effect_on=a", "efect_off=b"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={
-            **os.environ,
-            "OMP_NUM_THREADS": "1",
-            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
-        },
+    assert_python_m_refuses_a_typo(
+        "unpred.experiments.known_answer",
+        ["effect_on=a", "efect_off=b"],
+        tmp_path,
+        "error: Could not override 'efect_off': Key 'efect_off' not in 'KnownAnswerConfig'",
     )
-    assert result.returncode == 2, result.stderr
-    assert result.stderr.strip().splitlines() == [
-        "error: Could not override 'efect_off': Key 'efect_off' not in 'KnownAnswerConfig'"
-    ]
-    assert not any(tmp_path.iterdir()), "nothing written into the current folder"
 
 
 def test_involved_lane_changes_match_the_ground_truth_nearest_in_frame(tmp_path):
-    import sys
-    from pathlib import Path
-
     import torch
 
     sys.path.insert(0, str(Path(__file__).parent))

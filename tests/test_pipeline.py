@@ -15,6 +15,7 @@ from pathlib import Path
 
 import pytest
 import yaml
+from app_helpers import SWEPT
 from hydra import compose, initialize_config_dir
 
 from unpred.jobs import evaluate_job, train_job
@@ -125,6 +126,7 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
     assert zigzag["z_mean"]["woven"] != zigzag["z_mean"]["original"]
 
 
+@pytest.mark.slow
 def test_evaluate_on_another_dataset_with_the_runs_rewards(trained):
     run_dir, data_dir, _ = trained
     cache.STAGE_LOG.clear()
@@ -237,6 +239,7 @@ def test_killed_run_finishes_when_rerun(trained, tmp_path):
     assert json.loads((run_dir / "metrics.json").read_text())["train/mee_wplus"] > 0
 
 
+@pytest.mark.slow
 def test_bad_command_lines_exit_with_clear_messages(trained, tmp_path):
     run_dir, data_dir, _ = trained
     unknown = run_script("train.py", "data=not_a_dataset", f"hydra.run.dir={tmp_path / 'a'}")
@@ -317,14 +320,7 @@ def test_optuna_search_runs_a_trial_and_minimises_the_objective(trained, tmp_pat
     )
     assert result.returncode == 0, result.stderr[-3000:]
     best = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
-    assert set(best["best_params"]) == {
-        "features.t_p",
-        "features.t_f",
-        "features.c",
-        "features.c_p",
-        "features.c_f",
-        "preprocess.smoothing_s",
-    }
+    assert set(best["best_params"]) == SWEPT
     trial = json.loads((sweep_dir / "0" / "metrics.json").read_text())
     assert best["best_value"] == pytest.approx(trial["train/mee_wplus"])
 

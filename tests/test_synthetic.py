@@ -457,6 +457,7 @@ def test_cli_bad_keys_are_bad_input_naming_the_key(tmp_path, capsys):
     assert all(f"{key}:" in shown for key in SyntheticWorldConfig.__dataclass_fields__)
 
 
+@pytest.mark.slow
 def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "unpred.data.synthetic", f"out={tmp_path}", "planted=false"],

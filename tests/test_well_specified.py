@@ -1,12 +1,14 @@
 """The well-specified known-answer check (unpred.experiments.well_specified): its demonstrations
 are Laplace draws around the plans of a known reward, on the scenes' own neighbours."""
 
-import os
-import subprocess
-import sys
-from pathlib import Path
-
+import pytest
 import torch
+from app_helpers import (
+    assert_bad_input_names_the_key,
+    assert_cfg_job_shows_every_key,
+    assert_python_m_refuses_a_typo,
+    run_in_process,
+)
 from hydra import compose, initialize_config_dir
 from scenario_factory import lane_change_batch
 
@@ -22,18 +24,14 @@ from unpred.reward.dynamics import rollout
 from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
 from unpred.reward.linear import LinearReward
 from unpred.utils.cli import CONF_DIR
-from unpred.utils.hydra_app import run_app
 
 K = 12
-REPO = Path(__file__).resolve().parent.parent
-QUIET = ("hydra/job_logging=none", "hydra/hydra_logging=none")
-"""Hydra leaves the test process's logging alone."""
 
 
 def command(tmp_path, *overrides: str) -> int:
     """Exit status of ``python -m unpred.experiments.well_specified OVERRIDES``, run
     in-process (Hydra's own files in tmp_path)."""
-    return run_app(main, [*overrides, f"hydra.run.dir={tmp_path / 'hydra'}", *QUIET])
+    return run_in_process(main, tmp_path, *overrides)
 
 
 def scene_and_reward():
@@ -77,22 +75,22 @@ def test_a_folder_that_is_not_a_run_is_bad_input(tmp_path, capsys):
 
 def test_bad_keys_and_values_are_bad_input_naming_the_key(tmp_path, capsys):
     run = f"run_dir={tmp_path}"
-    for overrides, named in (
-        ((run, "c_q=3e5"), "'c_q'"),  # typo: fails at composition, before any stage runs
-        ((run, "+eps_gap2=1"), "eps_gap2"),  # only c_p and c_f are offered
-        ((run, "resamples=many"), "resamples=many"),
-        ((run, "statistic=mode"), "'mode'"),
-        (("z=observed",), "run_dir"),  # left ???
-    ):
-        assert command(tmp_path, *overrides) == 2, overrides
-        err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and named in err[0], (overrides, err)
+    assert_bad_input_names_the_key(
+        command,
+        tmp_path,
+        capsys,
+        (
+            ((run, "c_q=3e5"), "'c_q'"),  # typo: fails at composition, before any stage runs
+            ((run, "+eps_gap2=1"), "eps_gap2"),  # only c_p and c_f are offered
+            ((run, "resamples=many"), "resamples=many"),
+            ((run, "statistic=mode"), "'mode'"),
+            (("z=observed",), "run_dir"),  # left ???
+        ),
+    )
 
 
 def test_the_command_shows_every_key_and_writes_hydra_files_into_the_run(tmp_path, capsys):
-    assert command(tmp_path, "--cfg", "job") == 0
-    shown = capsys.readouterr().out
-    assert all(f"{key}:" in shown for key in WellSpecifiedConfig.__dataclass_fields__)
+    assert_cfg_job_shows_every_key(command, tmp_path, capsys, WellSpecifiedConfig)
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
         cfg = compose(CONFIG_NAME, overrides=["run_dir=runs/a", "c_p=3e5"])
         assert cfg.c_p == 3e5 and cfg.c_f is None and cfg.theta_pz == 3.0
@@ -100,21 +98,11 @@ def test_the_command_shows_every_key_and_writes_hydra_files_into_the_run(tmp_pat
     assert cfg.hydra.run.dir.startswith("runs/a/well_specified/")
 
 
+@pytest.mark.slow
 def test_python_m_exits_2_on_a_typo_naming_the_key(tmp_path):
-    result = subprocess.run(
-        [sys.executable, "-m", "unpred.experiments.well_specified", "run_dir=a", "theta_zp=0"],
-        cwd=tmp_path,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        env={
-            **os.environ,
-            "OMP_NUM_THREADS": "1",
-            "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]),
-        },
+    assert_python_m_refuses_a_typo(
+        "unpred.experiments.well_specified",
+        ["run_dir=a", "theta_zp=0"],
+        tmp_path,
+        "error: Could not override 'theta_zp': Key 'theta_zp' not in 'WellSpecifiedConfig'",
     )
-    assert result.returncode == 2, result.stderr
-    assert result.stderr.strip().splitlines() == [
-        "error: Could not override 'theta_zp': Key 'theta_zp' not in 'WellSpecifiedConfig'"
-    ]
-    assert not any(tmp_path.iterdir()), "nothing written into the current folder"

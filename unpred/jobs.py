@@ -16,7 +16,7 @@ from typing import Any
 
 from torch.utils.tensorboard import SummaryWriter
 
-from unpred.experiments.transfer import TransferConfig, run_transfer
+from unpred.experiments.transfer import TransferConfig, data_overrides, run_transfer
 from unpred.experiments.two_stage import two_stage_report
 from unpred.experiments.zigzag import zigzag_report
 from unpred.pipeline import cache
@@ -76,7 +76,7 @@ def evaluate_job(eval_cfg: dict[str, Any]) -> dict[str, float]:
     target_data = None
     if transfer.data:
         # Resolved first, so a bad transfer config fails before any work.
-        target_data = transfer_data_config(transfer.data, transfer.overrides, cfg)
+        target_data = transfer_data_config(transfer.data, data_overrides(transfer), cfg)
     metrics: dict[str, float] = {}
     texts: list[str] = []
     with SummaryWriter(str(run_dir / "tensorboard")) as writer:

@@ -34,13 +34,21 @@ class TransferConfig:
     """Cross-dataset generalisation (``transfer`` of evaluate.py).
 
     - data: a config of conf/data/ (ngsim_i80, highd, synthetic, ...); None: off
-    - overrides: its keys to change, e.g. ``+transfer.overrides.root=/data/i80``
+    - root: that dataset's folder (its ``data.root``), e.g. ``transfer.root=/data/i80``
+    - overrides: any other of its keys to change, e.g. ``+transfer.overrides.timezone=UTC``
     - splits: the splits tabulated, in ``run_dir/transfer/<dataset>-<fingerprint>/results``
     """
 
     data: str | None = None
+    root: str | None = None
     overrides: dict[str, Any] = field(default_factory=dict)
     splits: list[str] = field(default_factory=lambda: ["test"])
+
+
+def data_overrides(transfer: TransferConfig) -> dict[str, Any]:
+    """The keys of the other dataset's config that ``transfer`` changes (``root`` included)."""
+    root = {"root": transfer.root} if transfer.root is not None else {}
+    return {**dict(transfer.overrides), **root}
 
 
 def transfer_dir(run_dir: Path, data_cfg: dict[str, Any], fingerprint: str) -> Path:

@@ -93,6 +93,16 @@ def open_source(path: Path, member: str | None = None) -> TextSource:
     return TextSource(path, "zip", _pick_member(path, names, member))
 
 
+def is_number(token: str) -> bool:
+    """Whether ``token`` of a trajectory text file reads as a number (a headerless line is all
+    numbers)."""
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
 def _pick_member(path: Path, names: list[str], member: str | None) -> str:
     """The member of the zip at ``path`` to read, among its file ``names``."""
     if member is not None:

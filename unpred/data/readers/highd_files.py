@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from unpred.data.readers.archives import is_number
 from unpred.data.readers.highd_carriageway import LOWER, UPPER, Carriageway
 from unpred.utils.errors import DataError
 
@@ -156,7 +157,7 @@ def _refuse_ngsim(path: Path) -> None:
         first = f.readline().strip()
     tokens = first.split()
     names = {name.strip().strip('"').lower() for name in first.split(",")}
-    looks_txt = "," not in first and len(tokens) >= 10 and all(_is_number(t) for t in tokens)
+    looks_txt = "," not in first and len(tokens) >= 10 and all(is_number(t) for t in tokens)
     if looks_txt or {"vehicle_id", "local_x"} <= names:
         raise DataError(
             "this is an NGSIM trajectory file, not a highD tracks file (read it with the "
@@ -164,14 +165,6 @@ def _refuse_ngsim(path: Path) -> None:
             file=path,
             row=1,
         )
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def _read_csv(

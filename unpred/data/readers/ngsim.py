@@ -48,7 +48,7 @@ import numpy as np
 import pandas as pd
 
 from unpred.data.lanes import OUTSIDE, check_boundaries, infer_lanes
-from unpred.data.readers.archives import READ_ERRORS, TextSource, open_source
+from unpred.data.readers.archives import READ_ERRORS, TextSource, is_number, open_source
 from unpred.data.report import DataReport
 from unpred.data.tracks import FEET, check_plausible_units, finalize_tracks
 from unpred.utils.errors import ConfigError, DataError
@@ -380,14 +380,6 @@ def _first_line(text: TextSource) -> tuple[int, str]:
     raise DataError("empty file (only blank lines)", file=text.name)
 
 
-def _is_number(token: str) -> bool:
-    try:
-        float(token)
-    except ValueError:
-        return False
-    return True
-
-
 def _key(name: str) -> str:
     """Column name compared ignoring case and punctuation: "v_Length" -> "vlength"."""
     return re.sub(r"[^a-z0-9]", "", str(name).lower())
@@ -404,7 +396,7 @@ def _detect_layout(text_source: TextSource) -> _Layout:
     index, text = _first_line(text_source)
     sep = "," if "," in text else r"\s+"
     tokens = [t.strip().strip("\"'") for t in (text.split(",") if sep == "," else text.split())]
-    if all(_is_number(t) for t in tokens if t):
+    if all(is_number(t) for t in tokens if t):
         if len(tokens) != len(ORIGINAL_COLUMNS):
             raise DataError(
                 f"a file without header must be an original NGSIM trajectory file with "
