@@ -24,7 +24,7 @@ def test_atomic_write_keeps_previous_file_when_writing_fails(tmp_path):
         raise Boom
 
     with pytest.raises(Boom):
-        from unpred import artefacts
+        from unpred.utils import artefacts
 
         artefacts._atomic_write(path, failing_save)
     assert path.read_text() == "good"

@@ -6,8 +6,8 @@ import pytest
 import torch
 from scenario_factory import LANE, lane_change_batch
 
-from unpred import derivatives
 from unpred.data.scenarios import PRECEDING_SLOTS
+from unpred.reward import derivatives
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import (
