@@ -24,6 +24,15 @@ from unpred.utils.cli import CONF_DIR, to_plain
 
 REPO = Path(__file__).resolve().parent.parent
 
+PAPER_MODELS_ONLY = (
+    "~reward.models.placebo_shuffled",
+    "~reward.models.placebo_noise",
+    "~reward.models.sigma",
+    "irl_bootstrap.resamples=0",
+)
+"""Overrides for the tests of reruns, launchers and sweepers: the paper's two rewards only, no
+bootstrap of theta (the controls and intervals are tested on the shared run)."""
+
 
 def train_config(run_dir: Path, data_dir: Path, *overrides: str) -> dict:
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
@@ -191,14 +200,14 @@ def test_rerun_reuses_every_stage(trained):
 def test_changed_feature_setting_recomputes_only_irl_and_plans(trained):
     run_dir, data_dir, _ = trained
     cache.STAGE_LOG.clear()
-    train_job(train_config(run_dir, data_dir, "features.t_p=1.5"))
+    train_job(train_config(run_dir, data_dir, "features.t_p=1.5", *PAPER_MODELS_ONLY))
     actions = stage_actions()
     assert actions["data"] == "reused" and actions["z"] == "reused"
     assert actions["irl/baseline"] == "computed"
     assert actions["plans/baseline/train"] == "computed"
     # and back: the original setting is computed again, not confused with the new one
     cache.STAGE_LOG.clear()
-    train_job(train_config(run_dir, data_dir))
+    train_job(train_config(run_dir, data_dir, *PAPER_MODELS_ONLY))
     assert stage_actions()["irl/baseline"] == "computed"
 
 
@@ -218,7 +227,12 @@ def run_script(script: str, *args: str, **kwargs) -> subprocess.CompletedProcess
 def test_killed_run_finishes_when_rerun(trained, tmp_path):
     _, data_dir, _ = trained
     run_dir = tmp_path / "killed"
-    args = ["experiment=tiny", f"hydra.run.dir={run_dir}", f"paths.data_dir={data_dir}"]
+    args = [
+        "experiment=tiny",
+        f"hydra.run.dir={run_dir}",
+        f"paths.data_dir={data_dir}",
+        *PAPER_MODELS_ONLY,
+    ]
     process = subprocess.Popen(
         [sys.executable, "train.py", *args],
         cwd=REPO,
@@ -278,6 +292,7 @@ def run_two_job_sweep(trained, sweep_dir: Path, launcher: list[str], swept: str)
         "experiment=tiny",
         f"paths.data_dir={data_dir}",
         f"predictor.checkpoint={checkpoint}",
+        *PAPER_MODELS_ONLY,
         swept,
     )
     assert result.returncode == 0, result.stderr[-3000:]
@@ -316,7 +331,7 @@ def test_optuna_search_runs_a_trial_and_minimises_the_objective(trained, tmp_pat
         "experiment=tiny",
         f"paths.data_dir={data_dir}",
         f"predictor.checkpoint={run_dir / 'predictor' / 'checkpoints' / 'best.ckpt'}",
-        "irl_bootstrap.resamples=0",
+        *PAPER_MODELS_ONLY,
     )
     assert result.returncode == 0, result.stderr[-3000:]
     best = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
