@@ -105,6 +105,7 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_cli_missing_data_folder_exits_with_a_clear_message(tmp_path):
     result = run_cli(
         "data=ngsim_us101", f"data.root={tmp_path / 'nowhere'}", f"paths.data_dir={tmp_path}"
@@ -114,12 +115,14 @@ def test_cli_missing_data_folder_exits_with_a_clear_message(tmp_path):
     assert "Traceback" not in result.stderr
 
 
+@pytest.mark.slow
 def test_cli_unknown_dataset_is_refused(tmp_path):
     result = run_cli("data=nonexistent_dataset", f"paths.data_dir={tmp_path}")
     assert result.returncode != 0
     assert "nonexistent_dataset" in result.stderr
 
 
+@pytest.mark.slow
 def test_cli_periods_sharing_rows_exit_with_one_line(tmp_path):
     # The real 07:50 slice (07:50:21-08:02:57) as the one file of all three periods, their
     # windows moved so that each holds rows and t0's reaches into t1's.
