@@ -9,7 +9,7 @@
 # z is the generator's own erratic label (z: labels), the z a perfect measure would give.
 #
 # Its world differs from the default one in two keys, both to give the check power: three
-# times as many erratic drivers (so that about 40 % of lane changes have an erratic target-lane
+# times as many erratic drivers (so that about a third of lane changes have an erratic target-lane
 # leader or follower, against 13 %), and periods twice as long (more lane changes to learn
 # theta from and to test on). It is written to its own folder, so the default world stays.
 run_name: known_answer_effect${data.generator.planted_effect}

@@ -8,7 +8,7 @@ A multirun folder holds one subfolder per job, named by its job number (``0/``, 
 ``hydra.sweep.subdir: ${hydra.job.num}`` in conf/hydra), each with
 
 - ``.hydra/overrides.yaml``: the job's overrides, a YAML list such as
-  ``["reward.feature_config.t_p=2.0", "reward.feature_config.c=0.5"]``;
+  ``["features.t_p=2.0", "features.c=0.5"]``;
 - ``metrics.json`` once the job has finished: a JSON object of numbers keyed like
   ``train/mee_wplus``; nested objects are flattened with ``/``.
 

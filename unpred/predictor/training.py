@@ -59,8 +59,8 @@ class TrainerConfig:
     """Lightning's Trainer (``trainer``; conf/trainer/ picks CPU, one GPU or DDP).
 
     ``max_epochs`` and ``gradient_clip_val`` come from ``predictor.training``; the callbacks
-    and the logger from their own groups. Any other Trainer argument can be added with
-    ``+trainer.<name>=...``.
+    and the logger from their own groups. Another Trainer argument is a new field here (the
+    schema refuses keys it does not know, ``+trainer.<name>=...`` included).
     """
 
     _target_: str = "lightning.pytorch.Trainer"
