@@ -17,7 +17,7 @@ from typing import Any
 from torch.utils.tensorboard import SummaryWriter
 
 from unpred.experiments.transfer import TransferConfig, data_overrides, run_transfer
-from unpred.experiments.two_stage import two_stage_report
+from unpred.experiments.two_stage import tabulate_with_two_stage
 from unpred.experiments.zigzag import zigzag_report
 from unpred.pipeline import cache
 from unpred.pipeline.figures import FiguresConfig, write_figures
@@ -31,7 +31,6 @@ from unpred.pipeline.run import (
     save_run_config,
     split_metrics,
     summary,
-    tabulate,
 )
 from unpred.schema import ZigzagOptions, transfer_data_config
 from unpred.unpredictability.sources import OBSERVED
@@ -84,14 +83,12 @@ def evaluate_job(eval_cfg: dict[str, Any]) -> dict[str, float]:
         scenes = stages.sources[OBSERVED]
         plans_by_split = {}
         for split in eval_cfg["splits"]:
-            tab = tabulate(cfg, eval_cfg, stages.sources, stages.rewards, split, run_dir, "")
-            two_metrics, two_text = two_stage_report(
-                eval_cfg, cfg, stages.sources, stages.rewards, split, tab.mee, run_dir
+            tab = tabulate_with_two_stage(
+                cfg, eval_cfg, stages.sources, stages.rewards, split, run_dir, ""
             )
             plans_by_split[split] = tab.plans
             metrics.update(tab.metrics)
-            metrics.update(two_metrics)
-            texts.append(tab.text + two_text)
+            texts.append(tab.text)
         if figures.split in plans_by_split and len(scenes[figures.split]):
             written = write_figures(
                 scenes[figures.split],
@@ -116,7 +113,9 @@ def evaluate_job(eval_cfg: dict[str, Any]) -> dict[str, float]:
                 )  # fmt: skip
             )
         if target_data is not None:
-            numbers, text = run_transfer(target_data, eval_cfg, cfg, stages, run_dir)
+            numbers, text = run_transfer(
+                target_data, transfer.splits, eval_cfg, cfg, stages, run_dir
+            )
             metrics.update(numbers)
             texts.append(text)
         for key, value in metrics.items():

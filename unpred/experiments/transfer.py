@@ -20,11 +20,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from unpred.experiments.two_stage import two_stage_report
+from unpred.experiments.two_stage import tabulate_with_two_stage
 from unpred.pipeline.models import model_specs, scenes_sources
-from unpred.pipeline.run import RunStages, tabulate
+from unpred.pipeline.run import RunStages
 from unpred.pipeline.stages import data_stage, scenario_sources
-from unpred.utils.options import build
 
 log = logging.getLogger("unpred")
 
@@ -58,16 +57,17 @@ def transfer_dir(run_dir: Path, data_cfg: dict[str, Any], fingerprint: str) -> P
 
 def run_transfer(
     target_data: dict[str, Any],
+    splits: list[str],
     eval_cfg: dict[str, Any],
     cfg: dict[str, Any],
     stages: RunStages,
     run_dir: Path,
 ) -> tuple[dict[str, float], str]:
-    """The run's rewards (and its predictor's z) on the dataset ``target_data``.
+    """The run's rewards (and its predictor's z) on the dataset ``target_data``, tabulated on
+    ``splits`` (``transfer.splits``).
 
     Returns the metrics, keyed ``transfer/<dataset>-<fp>/...``, and the console text.
     """
-    transfer = build(TransferConfig, eval_cfg.get("transfer"), "transfer")
     target = dict(cfg)
     target["data"] = target_data
     prepared = data_stage(target)
@@ -76,14 +76,11 @@ def run_transfer(
     sources = scenario_sources(target, prepared, stages.checkpoint, out_dir, needed)
     where = f" of {target['data']['name']}, rewards learned on {cfg['data']['name']}"
     metrics, texts = {}, []
-    for split in transfer.splits:
-        tab = tabulate(target, eval_cfg, sources, stages.rewards, split, out_dir, where)
-        two_metrics, two_text = two_stage_report(
-            eval_cfg, target, sources, stages.rewards, split, tab.mee, out_dir
+    for split in splits:
+        tab = tabulate_with_two_stage(
+            target, eval_cfg, sources, stages.rewards, split, out_dir, where
         )
-        label = out_dir.name
-        numbers = {**tab.metrics, **two_metrics}
-        metrics.update({f"transfer/{label}/{k}": v for k, v in numbers.items()})
-        texts.append(tab.text + two_text)
+        metrics.update({f"transfer/{out_dir.name}/{k}": v for k, v in tab.metrics.items()})
+        texts.append(tab.text)
     log.info("transfer results in %s", out_dir / "results")
     return metrics, "\n".join(texts)

@@ -27,6 +27,7 @@ from unpred.evaluation.metrics import mean_euclidean_error
 from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals, two_stage_verdict
 from unpred.pipeline.cache import record
 from unpred.pipeline.models import model_specs
+from unpred.pipeline.run import Tabulated, tabulate
 from unpred.pipeline.stages import FittedReward, ScenarioSets, torch_device
 from unpred.planning.planner import PlannerConfig, plan
 from unpred.reward.linear import LinearReward
@@ -241,3 +242,19 @@ def two_stage_report(
     atomic_write_text(results / f"two_stage_{split}.md", text)
     atomic_write_text(results / f"two_stage_{split}.csv", pd.DataFrame(rows).to_csv(index=False))
     return metrics, text
+
+
+def tabulate_with_two_stage(
+    cfg: dict[str, Any],
+    eval_cfg: dict[str, Any],
+    sources: dict[str, ScenarioSets],
+    rewards: dict[str, FittedReward],
+    split: str,
+    out_dir: Path,
+    where: str,
+) -> Tabulated:
+    """:func:`unpred.pipeline.run.tabulate` of one split with its two-stage intervals added to
+    the metrics and the text (what evaluate.py reports for a run and for a transfer)."""
+    tab = tabulate(cfg, eval_cfg, sources, rewards, split, out_dir, where)
+    metrics, text = two_stage_report(eval_cfg, cfg, sources, rewards, split, tab.mee, out_dir)
+    return Tabulated(tab.plans, tab.mee, {**tab.metrics, **metrics}, tab.text + text)
