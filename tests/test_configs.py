@@ -103,7 +103,7 @@ def test_train_config_composes_for_every_dataset(data, tmp_path):
     assert isinstance(check(cfg), TrainConfig)
     specs = model_specs(resolved)
     assert list(specs)[:2] == ["baseline", "unpredictability"]
-    assert {s.z for s in specs.values()} == {"observed", "shuffled", "noise", "sigma"}
+    assert {s.z for s in specs.values()} == {"observed", "shuffled", "stratified", "noise", "sigma"}
 
 
 def test_target_only_where_instantiate_builds_the_object():
@@ -134,6 +134,7 @@ def test_the_known_answer_evaluation_is_one_setting(tmp_path):
         ["baseline", "unpredictability"],
         ["baseline", "labels"],
         ["placebo_shuffled", "unpredictability"],
+        ["placebo_stratified", "unpredictability"],
     ]
     assert isinstance(check(cfg), EvaluateConfig)
 

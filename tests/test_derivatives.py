@@ -124,7 +124,7 @@ CASES = [
 def test_against_finite_differences(form, scene_name, slow):
     # The paper's phi_pz overflows where c_p z^2 exceeds the gap at crawling speed (the smooth
     # form floors it): the paper form is checked with the paper-sized c_p, c_f.
-    paper_sized = {} if form == "smooth" else {"c_p": 50.0, "c_f": 50.0}
+    paper_sized = {} if form == "smooth" else {"c_p": 50.0, "c_f": 50.0, "z_shrink": "subtract"}
     config = FeatureConfig(form=form, **paper_sized)
     scene = make_scene(scene_name)
     norm = fit_normaliser(scene, config)
@@ -145,6 +145,62 @@ def test_against_finite_differences(form, scene_name, slow):
         assert (hess[0, j] - fd_hess[j]).abs().max() <= 1e-6 * h_scale, name
     # The case must exercise the proximity features, or the check says little about them.
     assert (hess[0, 3].abs().max() > 0) and (hess[0, 4].abs().max() > 0)
+
+
+def check_against_finite_differences(scene, config, u, features=FEATURE_NAMES):
+    """G and H of ``features`` at u (1, K, 2) against central differences; returns G, H."""
+    norm = fit_normaliser(scene, config)
+    grad, hess = feature_derivatives(scene, u, config, norm, features)
+    fd_grad = central_differences(lambda w: summed_batch(scene, config, norm, w), u[0], 1e-5)
+    fd_hess = central_differences(lambda w: autograd_jacobian(scene, config, norm, w), u[0], 1e-5)
+    for j, name in enumerate(features):
+        g_scale = grad[0, j].abs().max() + 1e-12
+        h_scale = hess[0, j].abs().max() + 1e-12
+        assert (grad[0, j] - fd_grad[j]).abs().max() <= 1e-6 * g_scale, name
+        assert (hess[0, j] - fd_hess[j]).abs().max() <= 1e-6 * h_scale, name
+    return grad, hess
+
+
+@pytest.mark.parametrize("z", [0.03, 0.05, 0.1, 0.2])
+@pytest.mark.parametrize("z_shrink", ["ratio", "subtract"])
+def test_finite_differences_where_the_gap_crosses_the_z_radius(z, z_shrink):
+    # The origin-lane leader closes from 1.6 to about 0.5 radii sqrt(c_p) z over the horizon, so
+    # the steps lie on both sides of the radius (the old soft floor was flat inside it).
+    config = FeatureConfig(c_p=2e4, c_f=2e4, z_shrink=z_shrink)
+    radius = math.sqrt(config.c_p) * z
+    closing = 1.1 * radius / (K * 0.1)
+    scene = lane_change_batch(
+        n=1,
+        k=K,
+        seed=3,
+        gaps=(1.6 * radius, -0.8 * radius, 1.4 * radius, -1.2 * radius),
+        lateral=(0.0, 0.0, -LANE, -LANE),
+        speeds=(20.0 - closing, 20.0 + closing, 20.0 - closing, 20.0 + closing),
+        z_range=(z, z),
+    )
+    u = random_actions(scene, seed=1)
+    states = rollout(scene.ego_states[:, 0], u)
+    gap = (scene.neighbour_pos[0, 0, 1:] - states[0, :, :2]).norm(dim=-1)
+    assert bool((gap < radius).any()) and bool((gap > radius).any())
+    grad, _ = check_against_finite_differences(scene, config, u)
+    assert grad[0, 5].abs().max() > 1e-3 * grad[0, 3].abs().max()  # phi_pz is not flat
+
+
+@pytest.mark.parametrize("z_features", ["paper", "increment"])
+def test_z_features_equal_phi_p_at_z_zero_and_differ_otherwise(z_features):
+    config = FeatureConfig(z_features=z_features)
+    for z, differs in ((0.0, False), (0.1, True)):
+        scene = make_scene("near neighbours")
+        scene = scene.with_z(torch.full_like(scene.z, z) * scene.neighbour_mask)
+        u = random_actions(scene, seed=2)
+        grad, hess = check_against_finite_differences(scene, config, u)
+        for z_index, plain in ((5, 3), (6, 4)):
+            if z_features == "increment":  # phi_pz - phi_p, phi_fz - phi_f: 0 at z = 0
+                assert (grad[0, z_index].abs().max() > 1e-8) == differs
+                assert (hess[0, z_index].abs().max() > 1e-8) == differs
+            else:  # the same normaliser scale at z = 0, so the same derivatives
+                same = torch.allclose(grad[0, z_index], grad[0, plain], rtol=1e-9, atol=1e-12)
+                assert same != differs
 
 
 def test_known_answers_for_speed_and_turn_rate():

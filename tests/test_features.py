@@ -4,6 +4,7 @@ normaliser, the linear reward and the reward configs."""
 import json
 import logging
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -24,7 +25,7 @@ from unpred.utils.errors import ConfigError, DataError
 from unpred.utils.options import build
 
 # The hand-computed cases use c_p = c_f = 50 (the shrink c z^2 stays below the squared gaps).
-PAPER = FeatureConfig(form="paper", c_p=50.0, c_f=50.0)
+PAPER = FeatureConfig(form="paper", z_shrink="subtract", c_p=50.0, c_f=50.0)
 SMOOTH = FeatureConfig(form="smooth", c_p=50.0, c_f=50.0)
 UP = math.pi / 2  # heading along +y
 W = 3.7
@@ -189,18 +190,91 @@ def test_hand_computed_value(config, setting, feature, expected):
     assert one_step(config, **setting)[feature] == pytest.approx(expected, rel=1e-12, abs=1e-15)
 
 
-def test_the_smooth_form_floors_the_shrunk_gap_at_contact_and_the_paper_form_does_not():
+def test_each_z_shrink_of_the_squared_gap():
     ahead = {0: (0.0, 20.0, 18.0, 1.0)}  # straight ahead: h1 = 1 (paper), sig(pi/2 / 0.1)
     # c z^2 = 1000 m^2 exceeds the squared gap (< 400 m^2).
-    paper = one_step(FeatureConfig(form="paper", c_p=1000.0), neighbours=ahead)
+    paper = one_step(
+        FeatureConfig(form="paper", z_shrink="subtract", c_p=1000.0), neighbours=ahead
+    )
     assert paper["phi_pz"] == pytest.approx(paper["phi_p"] * math.exp(1000.0 / 20.0**2))
-    smooth = one_step(FeatureConfig(form="smooth", c_p=1000.0), neighbours=ahead)
-    assert smooth["phi_pz"] == pytest.approx(-sig(UP / 0.1), rel=1e-12)
+    floor = one_step(FeatureConfig(z_shrink="floor", c_p=1000.0), neighbours=ahead)
+    assert floor["phi_pz"] == pytest.approx(-sig(UP / 0.1), rel=1e-12)
     # Where c z^2 equals the squared gap the floor is eps log 2 (softplus at 0).
     gap2 = -math.log(-paper["phi_p"]) * 20.0**2
-    exact = one_step(FeatureConfig(form="smooth", c_p=gap2, eps_gap2=2.0), neighbours=ahead)
+    exact = one_step(FeatureConfig(z_shrink="floor", c_p=gap2, eps_gap2=2.0), neighbours=ahead)
     expected = -sig(UP / 0.1) * math.exp(-2.0 * math.log(2.0) / 400.25)  # s(v)^2 = v^2 + 0.5^2
     assert exact["phi_pz"] == pytest.approx(expected, rel=1e-9)
+    # The ratio r^2 / (r + s): r = 400 m^2 (the squared gap), s = 1000 m^2.
+    ratio = one_step(FeatureConfig(c_p=1000.0), neighbours=ahead)
+    expected = -sig(UP / 0.1) * math.exp(-(400.0**2 / 1400.0) / 400.25)
+    assert ratio["phi_pz"] == pytest.approx(expected, rel=1e-12)
+
+
+def test_the_ratio_shrink_equals_phi_p_at_z_zero_and_approaches_the_paper_far_away():
+    still = {0: (0.0, 20.0, 18.0, 0.0)}
+    at_zero = one_step(FeatureConfig(), neighbours=still)
+    assert at_zero["phi_pz"] == at_zero["phi_p"]
+    # Far car, small shrink: r - s + s^2 / r to first order (r = 1600, s = 20).
+    far = {0: (0.0, 40.0, 18.0, 0.02)}
+    config = FeatureConfig(form="paper", c_p=5e4, t_p=2.0)
+    subtract = one_step(replace(config, z_shrink="subtract"), neighbours=far)["phi_pz"]
+    ratio = one_step(config, neighbours=far)["phi_pz"]
+    assert ratio == pytest.approx(subtract, rel=1e-3) and ratio != subtract
+
+
+def _proximity_along_y(config: FeatureConfig, ys: torch.Tensor, z: float) -> torch.Tensor:
+    """phi_pz of an ego at (0, y) for each y (B,), a leader at (0, 30) with that z: (B,)."""
+    out = []
+    for y in ys:
+        out.append(one_step(config, ego=(0.0, float(y), UP), neighbours={0: (0.0, 30.0, 18.0, z)}))
+    return torch.tensor([o["phi_pz"] for o in out], dtype=torch.float64)
+
+
+@pytest.mark.parametrize("z", [0.03, 0.1, 0.2])
+def test_the_ratio_shrink_pushes_back_inside_the_radius_without_a_curvature_spike(z):
+    # sqrt(c_p) z = 4.2, 14 and 28 m; the ego moves from 40 m to 2 m behind the leader.
+    config = FeatureConfig(c_p=2e4)
+    radius = math.sqrt(config.c_p) * z
+    gaps = torch.linspace(max(2.0, 0.3 * radius), 1.5 * radius + 2.0, 60, dtype=torch.float64)
+    h = 1e-3
+
+    def slope_and_curvature(cfg):
+        ys = 30.0 - gaps
+        f0 = _proximity_along_y(cfg, ys, z)
+        fp, fm = _proximity_along_y(cfg, ys + h, z), _proximity_along_y(cfg, ys - h, z)
+        return (fp - fm) / (2 * h), (fp - 2 * f0 + fm) / h**2
+
+    slope, curvature = slope_and_curvature(config)
+    slope_p, curvature_p = slope_and_curvature(replace(config, c_p=0.0))
+    inside = gaps < radius
+    # Moving toward the leader always lowers phi_pz, by at least a tenth of what it lowers phi_p
+    # where it is non-negligible ...
+    assert bool((slope < 0).all())
+    assert bool((slope[inside] <= 0.1 * slope_p[inside]).all() or radius < 5)
+    # ... and its curvature stays of the order of phi_p's (the floor's edge spikes to ~+2 m^-2).
+    assert curvature.abs().max() <= 3.0 * curvature_p.abs().max() + 0.02
+    floor_slope, floor_curvature = slope_and_curvature(replace(config, z_shrink="floor"))
+    deep = gaps < radius - 2.0
+    if bool(deep.any()):  # the floor is flat there: the defect
+        assert bool((floor_slope[deep].abs() < 1e-4 * slope_p[deep].abs()).all())
+    # At the radius itself (r = s) the floor's curvature spikes; the ratio's does not.
+    gaps = torch.tensor([radius], dtype=torch.float64)
+    spike = slope_and_curvature(replace(config, z_shrink="floor"))[1].abs().max()
+    assert spike > 5.0 * curvature.abs().max()
+
+
+def test_increment_features_are_zero_at_z_zero_and_the_difference_otherwise():
+    still = {0: (0.0, 20.0, 18.0, 0.0), 3: (-W, -10.0, 22.0, 0.0)}
+    moving = {0: (0.0, 20.0, 18.0, 0.1), 3: (-W, -10.0, 22.0, 0.1)}
+    increment = FeatureConfig(z_features="increment")
+    for neighbours in (still, moving):
+        inc = one_step(increment, ego=(-1.0, 0.0, UP), neighbours=neighbours)
+        base = one_step(FeatureConfig(), ego=(-1.0, 0.0, UP), neighbours=neighbours)
+        assert inc["phi_p"] == base["phi_p"] and inc["phi_f"] == base["phi_f"]
+        assert inc["phi_pz"] == pytest.approx(base["phi_pz"] - base["phi_p"], abs=1e-15)
+        assert inc["phi_fz"] == pytest.approx(base["phi_fz"] - base["phi_f"], abs=1e-15)
+    assert one_step(increment, ego=(-1.0, 0.0, UP), neighbours=still)["phi_pz"] == 0.0
+    assert one_step(increment, ego=(-1.0, 0.0, UP), neighbours=moving)["phi_pz"] < -1e-3
 
 
 def test_features_use_the_neighbours_at_the_next_step():

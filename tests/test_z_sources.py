@@ -1,12 +1,21 @@
 """Placebo z (shuffled series, noise of the same marginal) and the reward-model specs."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import torch
 from scenario_factory import lane_change_batch
 
 from unpred.pipeline.models import ModelSpec, controls, model_specs
-from unpred.unpredictability.sources import noise_z, placebo_rng, placebo_z, shuffled_z
+from unpred.unpredictability.sources import (
+    noise_z,
+    placebo_rng,
+    placebo_z,
+    series_strata,
+    shuffled_z,
+    stratified_z,
+)
 from unpred.utils.errors import ConfigError
 
 N, K = 6, 10
@@ -54,6 +63,50 @@ def test_shuffled_z_fills_absent_donor_steps_with_the_nearest_present_value():
     out = shuffled_z(z, mask, rng)
     assert out[1, 0].tolist() == [1.0, 1.0, 2.0, 2.0, 2.0]
     assert out[0, 0].tolist() == [0.0, 11.0, 12.0, 0.0, 0.0]
+
+
+def confounded_scene(n: int = 400):
+    """Neighbour speeds vary by scenario and z grows with speed (a confounder), two periods."""
+    scene = lane_change_batch(n=n, k=K, seed=5)
+    gen = torch.Generator().manual_seed(5)
+    speed = 5.0 + 25.0 * torch.rand(n, 4, 1, generator=gen, dtype=torch.float64)
+    noise = 0.002 * torch.rand(n, 4, K + 1, generator=gen, dtype=torch.float64)
+    z = (0.001 * speed + noise) * scene.neighbour_mask
+    periods = ["t0" if i % 2 else "t1" for i in range(n)]
+    return replace(scene, neighbour_speed=speed.expand(n, 4, K + 1).clone(), z=z, period=periods)
+
+
+def test_stratified_z_keeps_the_confounder_and_the_shuffle_does_not():
+    scene = confounded_scene()
+    mean_speed = scene.neighbour_speed.mean(-1).flatten().numpy()
+
+    def link(z):  # correlation of a series' mean z with its neighbour's speed
+        return np.corrcoef(z.mean(-1).flatten().numpy(), mean_speed)[0, 1]
+
+    stratified, report = stratified_z(scene, np.random.default_rng(0))
+    shuffled = shuffled_z(scene.z, scene.neighbour_mask, np.random.default_rng(0))
+    assert link(scene.z) > 0.99
+    assert link(stratified) > 0.9  # speed bins keep most of the link
+    assert abs(link(shuffled)) < 0.2
+    # ... but it is a real shuffle within the strata, never across slots or periods.
+    assert (stratified != scene.z).any(dim=-1).float().mean() > 0.8
+    strata = series_strata(scene)
+    flat_in = scene.z.reshape(-1, K + 1).numpy()
+    flat_out = stratified.reshape(-1, K + 1).numpy()
+    origin = {series_key(r): i for i, r in enumerate(flat_in)}
+    for i, row in enumerate(flat_out):
+        assert strata[origin[series_key(row)]] == strata[i]
+    slot = np.tile(np.arange(4), len(scene.period))
+    assert len({(strata[i], slot[i]) for i in range(len(strata))}) == len(set(strata))
+    assert report["series"] == 4 * len(scene.period) and report["strata"] >= 4 * 2 * 4
+
+
+def test_the_stratified_placebo_is_a_seeded_placebo_source():
+    scene = masked_scene()
+    one = stratified_z(scene, np.random.default_rng(3))[0]
+    assert placebo_z(scene, "stratified", np.random.default_rng(3)).equal(one)
+    assert not one.equal(scene.z)
+    assert torch.all(one[~scene.neighbour_mask] == 0)
 
 
 def test_noise_z_has_the_marginal_of_the_observed_z_and_no_link_to_it():

@@ -3,10 +3,11 @@
 # `python train.py experiment=known_answer`, which fits the shuffled placebo and the labels
 # control beside the paper's two rewards:
 #   python evaluate.py run_dir=outputs/synthetic/known_answer_effectTrue evaluation=known_answer
-# The check decides on baseline and placebo_shuffled against unpredictability; labels shows what
-# a perfect z would give.
+# The check decides on baseline and placebo_shuffled (or, with placebo=placebo_stratified, the
+# stratified placebo) against unpredictability; labels shows what a perfect z would give.
 two_stage:
   comparisons:
     - [baseline, unpredictability]
     - [baseline, labels]
     - [placebo_shuffled, unpredictability]
+    - [placebo_stratified, unpredictability]

@@ -1,5 +1,6 @@
 # The rewards learned and compared (docs/method/features.md, 8): each maps a name to its features and the source
-# of the z that phi_pz / phi_fz read (unpred.unpredictability.sources): observed | sigma | shuffled | noise.
+# of the z that phi_pz / phi_fz read (unpred.unpredictability.sources): observed | sigma | shuffled |
+# stratified | noise.
 # baseline (theta_w in R^5_{>=0}) and unpredictability (theta_w+ in R^7_{>=0}) are the paper's;
 # the others are controls, each compared with both in the results tables. Drop one with
 # e.g. `~reward.models.placebo_noise`.
@@ -12,6 +13,9 @@ models:
   placebo_shuffled:
     features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
     z: shuffled            # whole z series given to other neighbours and scenarios
+  placebo_stratified:
+    features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
+    z: stratified          # z series shuffled within strata of slot, speed, gap and period
   placebo_noise:
     features: [phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz]
     z: noise               # independent draws from the distribution of the observed z

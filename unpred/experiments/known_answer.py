@@ -79,6 +79,8 @@ class KnownAnswerConfig:
     effect_off: str = MISSING  # ... and of the world without it
     split: str = "test"  # the lane changes compared
     statistic: str = "median"  # of the two-stage interval that decides: median or mean
+    aware: str = AWARE  # the z-aware reward model tested (e.g. unpredictability_before_start)
+    placebo: str = PLACEBO  # the placebo model it must beat (e.g. placebo_stratified)
     out: str | None = None  # also write the report to this file
 
 
@@ -207,10 +209,16 @@ def involved_breakdown(run_dir: Path, split: str, seed: int = 0) -> dict[str, di
 
 
 def check(
-    on_dir: Path, off_dir: Path, split: str = "test", statistic: str = "median"
+    on_dir: Path,
+    off_dir: Path,
+    split: str = "test",
+    statistic: str = "median",
+    aware: str = AWARE,
+    placebo: str = PLACEBO,
 ) -> tuple[bool, str]:
     """(passed, Markdown report) of the known-answer check on two evaluated run folders;
-    decided on the two-stage interval of ``statistic`` (mean or median)."""
+    decided on the two-stage interval of ``statistic`` (mean or median) of the ``aware``
+    model against the baseline and against ``placebo``."""
     if statistic not in STATISTICS:
         raise ConfigError(f"statistic: {statistic!r}; expected one of {sorted(STATISTICS)}")
     on_metrics, off_metrics = _metrics(on_dir), _metrics(off_dir)
@@ -221,7 +229,7 @@ def check(
         for s in sorted(STATISTICS, key=lambda name: name != statistic)
     }
     on2, off2 = joints[statistic]
-    main, control = (BASELINE, AWARE), (PLACEBO, AWARE)
+    main, control = (BASELINE, aware), (placebo, aware)
     for name, table, joint, where in (
         ("effect on", on, on2, on_dir),
         ("effect off", off, off2, off_dir),
@@ -273,11 +281,11 @@ def check(
         f"trajectories (the check's criterion: the {statistic}); weights fixed: over test "
         "trajectories only.",
         "",
-        f"- with the effect, the {statistic} two-stage interval of {AWARE}'s improvement over "
-        f"{BASELINE} {position(on2[main]['low'], on2[main]['high'])}, over {PLACEBO} "
+        f"- with the effect, the {statistic} two-stage interval of {aware}'s improvement over "
+        f"{BASELINE} {position(on2[main]['low'], on2[main]['high'])}, over {placebo} "
         f"{position(on2[control]['low'], on2[control]['high'])}: the effect is "
         + ("found." if found else "not found."),
-        f"- without it, over {PLACEBO} it {position(off2[control]['low'], off2[control]['high'])}"
+        f"- without it, over {placebo} it {position(off2[control]['low'], off2[control]['high'])}"
         f", over {BASELINE} {position(off2[main]['low'], off2[main]['high'])}: "
         + ("no effect of z is claimed." if absent else "an effect of z is claimed."),
         f"- check: {'PASSED' if found and absent else 'FAILED'}.",
@@ -322,7 +330,12 @@ def known_answer_check(options: KnownAnswerConfig) -> int:
     """Run the check the command line asks for; its exit status (see :func:`run_check`)."""
     return run_check(
         lambda: check(
-            Path(options.effect_on), Path(options.effect_off), options.split, options.statistic
+            Path(options.effect_on),
+            Path(options.effect_off),
+            options.split,
+            options.statistic,
+            options.aware,
+            options.placebo,
         ),
         None if options.out is None else Path(options.out),
     )

@@ -67,9 +67,9 @@ from unpred.pipeline.stages import feature_config, fit_normaliser
 from unpred.planning.planner import PlannerConfig, plan
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
-from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES
+from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES, FeatureConfig
 from unpred.reward.linear import LinearReward
-from unpred.unpredictability.sources import placebo_rng, shuffled_z
+from unpred.unpredictability.sources import SHUFFLED, STRATIFIED, placebo_rng, placebo_z
 from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
 from unpred.utils.errors import DataError
 from unpred.utils.hydra_app import run_app
@@ -77,8 +77,10 @@ from unpred.utils.options import build
 
 log = logging.getLogger(__name__)
 
-Z_ONLY_FEATURE_KEYS = ("c_p", "c_f", "eps_gap2")
+Z_ONLY_FEATURE_KEYS = ("c_p", "c_f", "eps_gap2", "z_shrink", "z_features")
 """Feature hyperparameters that only phi_pz and phi_fz read."""
+PLACEBO_SOURCES = (SHUFFLED, STRATIFIED)
+"""The placebos the check can compare with (unpred.unpredictability.sources)."""
 
 CONFIG_NAME = "well_specified"
 """The command's config, conf/well_specified.yaml."""
@@ -95,6 +97,9 @@ class WellSpecifiedConfig:
     statistic: str = "median"  # of the two-stage interval that decides: median or mean
     c_p: float | None = None  # replaces the run's c_p (null: the run's)
     c_f: float | None = None  # replaces the run's c_f (null: the run's)
+    z_shrink: str | None = None  # replaces features.z_shrink (null: the run's)
+    z_features: str | None = None  # replaces features.z_features (null: the run's)
+    placebo: str = SHUFFLED  # the placebo z: shuffled or stratified
     resamples: int = 100  # linearised-bootstrap resamples of every fit (two-stage intervals)
     seed: int = 0  # of the Laplace draws, the placebo's shuffle and the resamples
     out: str | None = None  # also write the report to this file
@@ -176,18 +181,23 @@ def check(
     seed: int = 0,
     z: str = "labels",
     statistic: str = "median",
-    feature_overrides: dict[str, float] | None = None,
+    feature_overrides: dict[str, Any] | None = None,
+    placebo: str = SHUFFLED,
 ) -> tuple[bool, str, dict[str, Any]]:
     """(passed, Markdown report, numbers) of the well-specified check on one training run,
     with z from the run's source ``z``, decided on the two-stage interval of ``statistic``.
 
     ``feature_overrides`` replaces feature hyperparameters of the run (e.g. ``c_p``): theta*'s
     phi_d..phi_f weights stay the run's baseline weights, so only keys that leave those five
-    features unchanged (``c_p``, ``c_f``, ``eps_gap2``) keep theta* meaningful.
+    features unchanged (``Z_ONLY_FEATURE_KEYS``) keep theta* meaningful; with ``z_features:
+    increment`` the planted weights are those of the increments. ``placebo`` is the z source
+    of the placebo fit (``PLACEBO_SOURCES``).
     """
 
     if statistic not in STATISTICS:
         raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
+    if placebo not in PLACEBO_SOURCES:
+        raise DataError(f"placebo {placebo!r}; expected one of {PLACEBO_SOURCES}")
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     stages = run_stages(cfg, run_dir, None)
@@ -205,7 +215,7 @@ def check(
                 f"feature overrides {sorted(unknown)} change the baseline features; only "
                 f"{Z_ONLY_FEATURE_KEYS} can be overridden"
             )
-        config = replace(config, **feature_overrides)
+        config = build(FeatureConfig, {**config.to_dict(), **feature_overrides}, "features")
     scenes = stages.sources[z]
     planted = torch.tensor([theta_pz, theta_fz], dtype=torch.float64)
     theta_star = torch.cat([stages.rewards["baseline"].reward.theta, planted])
@@ -221,12 +231,11 @@ def check(
     # theta*'s units and can be compared with it.
     normaliser = star.normaliser
     irl_config = build(IRLConfig, cfg["irl"], "irl")
-    # The placebo reads the same z series shuffled across neighbours and scenarios: it has
-    # the aware reward's flexibility without its information (the paper's caveat).
+    # The placebo reads the same z series shuffled across neighbours and scenarios (or within
+    # strata of slot, speed, gap and period): it has the aware reward's flexibility without its
+    # information (the paper's caveat).
     rng = placebo_rng(seed, "well_specified", z)
-    placebo_scenes = {
-        split: replace(d, z=shuffled_z(d.z, d.neighbour_mask, rng)) for split, d in drawn.items()
-    }
+    placebo_scenes = {split: replace(d, z=placebo_z(d, placebo, rng)) for split, d in drawn.items()}
     aware = f"z_{z}"
     models = (
         ("baseline", BASELINE_FEATURES, drawn),
@@ -265,6 +274,9 @@ def check(
         "z": z,
         "c_p": config.c_p,
         "c_f": config.c_f,
+        "z_shrink": config.z_shrink,
+        "z_features": config.z_features,
+        "placebo": placebo,
         "statistic": statistic,
         "theta_star": theta_star.tolist(),
         "theta": {name: list(fit.theta) for name, fit in fits.items()},
@@ -283,7 +295,8 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
     z, statistic, aware = numbers["z"], numbers["statistic"], numbers["aware"]
     lines = [
         f"### Well-specified known-answer check (z: {z}, c_p = {numbers['c_p']:.3g}, "
-        f"c_f = {numbers['c_f']:.3g}; drawn test lane changes)",
+        f"c_f = {numbers['c_f']:.3g}, z_shrink {numbers['z_shrink']}, z_features "
+        f"{numbers['z_features']}, placebo {numbers['placebo']}; drawn test lane changes)",
         "",
         f"- theta* ({', '.join(FEATURE_NAMES)}): {weights(numbers['theta_star'])}",
     ]
@@ -331,9 +344,9 @@ def well_specified_check(options: WellSpecifiedConfig) -> int:
     """Run the check the command line asks for; its exit status (0 passed, 1 failed, 2 bad
     input: see :func:`unpred.experiments.known_answer.run_check`)."""
     feature_overrides = {
-        key: value
-        for key, value in (("c_p", options.c_p), ("c_f", options.c_f))
-        if value is not None
+        key: getattr(options, key)
+        for key in ("c_p", "c_f", "z_shrink", "z_features")
+        if getattr(options, key) is not None
     }
 
     def run() -> tuple[bool, str]:
@@ -346,6 +359,7 @@ def well_specified_check(options: WellSpecifiedConfig) -> int:
             z=options.z,
             statistic=options.statistic,
             feature_overrides=feature_overrides,
+            placebo=options.placebo,
         )
         return passed, text
 

@@ -25,10 +25,25 @@ Two forms (``FeatureConfig.form``):
   (a = +-pi, the branch cut of atan2), where the gate is below 1e-6 and the term negligible.
 h2 uses d^2 = (signed distance)^2 in both forms: that is the paper's value and already smooth.
 
-Where c_p z^2 exceeds |p - p_i|^2 (a neighbour closer than sqrt(c_p) z) the paper's exponent
-of phi_pz / phi_fz is positive and grows like 1 / s(v)^2; at crawling speeds with a large z it
-overflows (``FeatureNormaliser.fit`` refuses such values). The smooth form floors the effective
-squared gap softly at 0 (``eps_gap2``), which bounds phi_pz / phi_fz by their value at contact.
+How z shrinks the squared gap r = |p - p_i|^2 in phi_pz / phi_fz (``FeatureConfig.z_shrink``,
+s = c z^2):
+- "subtract" (the paper's): r - s. Where s exceeds r (a neighbour closer than sqrt(c) z) the
+  exponent is positive and grows like 1 / s(v)^2; at crawling speeds with a large z it
+  overflows (``FeatureNormaliser.fit`` refuses such values).
+- "ratio" (default): r^2 / (r + s) = r - s r / (r + s). Equal to r at z = 0 and to r - s + O(s^2 / r)
+  for far cars, in [0, r] always (so phi_pz is bounded by its value at contact), increasing in
+  r with derivative (r^2 + 2 r s) / (r + s)^2 > 0 and curvature 2 s^2 / (r + s)^3 > 0 that are
+  smooth everywhere: the feature keeps pushing the ego away from a close unpredictable car.
+- "floor": r - s floored softly at 0 (a softplus of width ``eps_gap2``), the earlier smooth
+  form. Inside the radius sqrt(c) z it is flat (derivative ~ 0 in the distance) and at the
+  radius its curvature spikes; kept to reproduce earlier results.
+
+``z_features`` chooses the parametrisation of the two z features: "paper" (phi_pz, phi_fz as
+above) or "increment" (phi_pz - phi_p and phi_fz - phi_f, under the same names): since phi_pz
+contains phi_p, theta_p phi_p + theta_pz phi_pz = (theta_p + theta_pz) phi_p + theta_pz
+(phi_pz - phi_p), and with theta >= 0 the paper's form caps the weight of the z increment by the
+total weight on proximity. The increments are 0 where z = 0, so no weight on them can stand in
+for theta_p.
 
 The feature code is written on arbitrary leading dims (...) so that the same function runs on
 (N, K), on flattened points and under ``torch.func.vmap`` (see ``unpred.reward.derivatives``).
@@ -52,6 +67,8 @@ FEATURE_NAMES = ("phi_d", "phi_v", "phi_a", "phi_p", "phi_f", "phi_pz", "phi_fz"
 BASELINE_FEATURES = FEATURE_NAMES[:5]
 UNPREDICTABILITY_FEATURES = FEATURE_NAMES
 FORMS = ("smooth", "paper")
+Z_SHRINKS = ("ratio", "subtract", "floor")
+Z_FEATURES = ("paper", "increment")
 
 
 @dataclass(frozen=True)
@@ -77,10 +94,13 @@ class FeatureConfig:
     - eps_distance = 0.1 m, eps_angle = 0.05 rad: the smooth |.| differs from |.| by less
       than eps; gate_width = 0.1 rad: the logistic gate goes from 0.83 to 0.17 over
       pi/2 -+ 0.16 rad.
-    - eps_gap2 = 1 m^2 (smooth form): the effective squared gap |p - p_i|^2 - c z^2 of phi_pz /
-      phi_fz is floored smoothly at 0 (a softplus of width eps_gap2): an unpredictable car
-      can look as close as touching, not closer, so the terms stay bounded by their value at
-      contact; beyond 20 eps_gap2 the floor is the identity.
+    - z_shrink = "ratio": how c z^2 shrinks the squared gap (module docstring); "subtract" is
+      the paper's formula (use it with the paper form, ``features=paper``), "floor" the earlier
+      soft floor at 0.
+    - eps_gap2 = 1 m^2 (z_shrink "floor" only): the width of the softplus floor; beyond
+      20 eps_gap2 the floor is the identity.
+    - z_features = "paper": phi_pz, phi_fz as in the paper; "increment" gives phi_pz - phi_p
+      and phi_fz - phi_f (module docstring).
     """
 
     t_p: float = 1.0
@@ -93,11 +113,17 @@ class FeatureConfig:
     eps_distance: float = 0.1
     eps_angle: float = 0.05
     gate_width: float = 0.1
+    z_shrink: str = "ratio"
     eps_gap2: float = 1.0
+    z_features: str = "paper"
 
     def __post_init__(self) -> None:
-        if self.form not in FORMS:
-            raise ConfigError(f"features.form must be one of {FORMS}, got {self.form!r}")
+        choices = {"form": FORMS, "z_shrink": Z_SHRINKS, "z_features": Z_FEATURES}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ConfigError(
+                    f"features.{name} must be one of {allowed}, got {getattr(self, name)!r}"
+                )
         positive = ("t_p", "t_f", "speed_floor", "eps_distance", "eps_angle", "gate_width")
         for name in (*positive, "eps_gap2"):
             if not getattr(self, name) > 0:
@@ -245,15 +271,22 @@ def features_at(
     near_fz = torch.exp(-_effective_gap2(gap2[..., f], shrink_f, config) / spread_f)
     phi_f = -torch.where(mask[..., f], h2 * near_f, 0.0)
     phi_fz = -torch.where(mask[..., f], h2 * near_fz, 0.0)
+    if config.z_features == "increment":
+        phi_pz, phi_fz = phi_pz - phi_p, phi_fz - phi_f
     return torch.stack([phi_d, phi_v, phi_a, phi_p, phi_f, phi_pz, phi_fz], dim=-1)
 
 
 def _effective_gap2(
     gap2: torch.Tensor, shrink: torch.Tensor, config: FeatureConfig
 ) -> torch.Tensor:
-    """gap^2 - c z^2: as written (paper form), or smoothly floored at 0 (smooth form)."""
+    """The squared gap (...) shrunk by c z^2 (...) as ``config.z_shrink`` says (module docstring)."""
+    if config.z_shrink == "ratio":
+        # r - s r / (r + s); the denominator is replaced where s = 0 so that r = s = 0 (a car
+        # at contact with z = 0) gives r, not 0 / 0, in the value and in every derivative.
+        denominator = torch.where(shrink > 0, gap2 + shrink, 1.0)
+        return gap2 - gap2 * shrink / denominator
     effective = gap2 - shrink
-    if not config.smooth:
+    if config.z_shrink == "subtract":
         return effective
     # softplus with beta = 1/eps returns its input exactly beyond 20 eps: no change at the
     # usual gaps, and no exp(+large / v^2) overflow when c z^2 exceeds the squared gap.
