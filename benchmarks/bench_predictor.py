@@ -8,7 +8,8 @@ architecture; its weights do not change the cost, so it is not trained first.
 - training: optimizer steps at batch 128 (half MSE, half NLL + cross-entropy), samples/s;
 - z: ``compute_z`` (de-duplicated queries, shared encodings, 1-step decode) and
   ``compute_z_reference`` (every query alone, a full 25-step decode) on the same scenarios,
-  checked to agree, with the ratio of their times.
+  checked to agree, with the ratio of their times (``--z-window`` picks ``predictor.z.window``;
+  track ends are excluded with the margin of ``--smoothing`` s of smoothing).
 
 With ``--quality RUN_DIR`` it also trains (or reuses) the predictor with the default config
 (conf/predictor/cslstm.yaml, conf/trainer/default.yaml) on the world, reports its test RMSE
@@ -53,7 +54,9 @@ log = logging.getLogger("bench_predictor")
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
 
-def synthetic_tracks(duration_s: float, periods: list[str]) -> tuple[pd.DataFrame, pd.DataFrame]:
+def synthetic_tracks(
+    duration_s: float, periods: list[str], smoothing_s: float
+) -> tuple[pd.DataFrame, pd.DataFrame]:
     """The default synthetic world (``duration_s`` per period), read and smoothed.
 
     Returns the tracks and the erratic labels (period, vehicle_id, erratic).
@@ -74,7 +77,7 @@ def synthetic_tracks(duration_s: float, periods: list[str]) -> tuple[pd.DataFram
             )
             erratic = pd.read_csv(Path(folder) / f"erratic-{p}.csv")
             labels.append(erratic.assign(period=p)[["period", "vehicle_id", "erratic"]])
-    tracks = smooth_tracks(pd.concat(tables, ignore_index=True), smoothing_s=0.5)
+    tracks = smooth_tracks(pd.concat(tables, ignore_index=True), smoothing_s=smoothing_s)
     return tracks, pd.concat(labels, ignore_index=True)
 
 
@@ -124,7 +127,11 @@ def training_throughput(tracks: pd.DataFrame, steps: int, batch_size: int) -> fl
 
 
 def quality(
-    tracks: pd.DataFrame, labels: pd.DataFrame | None, index: TrackIndex, run_dir: Path
+    tracks: pd.DataFrame,
+    labels: pd.DataFrame | None,
+    index: TrackIndex,
+    run_dir: Path,
+    smoothing_s: float,
 ) -> dict[str, float]:
     """Default-budget predictor: test RMSE beside constant velocity, erratic/normal mean z."""
     cfg = OmegaConf.create(
@@ -153,9 +160,10 @@ def quality(
     keys = [(p, int(v)) for p, row in zip(scenes.period, ids, strict=True) for v in row]
     flag = np.array([erratic.get(k, 0) for k in keys]).reshape(ids.shape)
     present = scenes.neighbour_mask.numpy() & (ids >= 0)[:, :, None]
-    z_cfg = OmegaConf.to_container(cfg.predictor.z, resolve=True)
+    # conf/predictor/cslstm.yaml may leave predictor.z to the schema's defaults.
+    z_cfg = OmegaConf.to_container(cfg.predictor, resolve=True).get("z", {})
     for measure in ("error", "sigma"):
-        z, _ = compute_z(lit, index, scenes, {**z_cfg, "measure": measure})
+        z, _ = compute_z(lit, index, scenes, {**z_cfg, "measure": measure}, smoothing_s=smoothing_s)
         zs, suffix = z.numpy(), "" if measure == "error" else "_sigma"
         for name, value in (("erratic", 1), ("normal", 0)):
             sel = present & (flag == value)[:, :, None]
@@ -180,6 +188,10 @@ def main() -> None:
     parser.add_argument("--train-steps", type=int, default=20)
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--z-batch", type=int, default=4096)
+    parser.add_argument("--z-window", choices=["trailing", "before_start"], default="trailing")
+    parser.add_argument(
+        "--smoothing", type=float, default=0.5, help="smoothing width T of the tracks"
+    )
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, help="write the figures here")
     parser.add_argument("--quality", type=Path, help="train/reuse the default predictor here")
@@ -190,7 +202,7 @@ def main() -> None:
 
     labels = None
     if args.tracks is None:
-        tracks, labels = synthetic_tracks(args.duration, args.periods)
+        tracks, labels = synthetic_tracks(args.duration, args.periods, args.smoothing)
     elif args.tracks.suffix == ".parquet":
         tracks = pd.read_parquet(args.tracks)
     else:
@@ -204,12 +216,14 @@ def main() -> None:
     # Untrained means are exactly constant velocity (zero-initialised residual): randomise the
     # output layer so that the agreement check below exercises the encodings.
     torch.nn.init.normal_(lit.model.op.weight, std=0.05)
-    z_cfg = {"batch_size": args.z_batch}
+    z_cfg = {"batch_size": args.z_batch, "window": args.z_window}
     start = time.perf_counter()
-    z_fast, report = compute_z(lit, index, scenes, z_cfg)
+    z_fast, report = compute_z(lit, index, scenes, z_cfg, smoothing_s=args.smoothing)
     fast_s = time.perf_counter() - start
     start = time.perf_counter()
-    z_plain, plain_report = compute_z_reference(lit, index, scenes, z_cfg)
+    z_plain, plain_report = compute_z_reference(
+        lit, index, scenes, z_cfg, smoothing_s=args.smoothing
+    )
     plain_s = time.perf_counter() - start
     max_diff = float((z_fast - z_plain).abs().max())
 
@@ -217,9 +231,11 @@ def main() -> None:
         "threads": torch.get_num_threads(),
         "rows": len(tracks),
         "scenarios": len(scenes),
+        "z_window": args.z_window,
         "train_samples_per_s": train_rate,
         "z_queries": report["queries"],
         "z_computed": report["computed"],
+        "z_track_edge": report["track_edge"],
         "z_unique_queries": report["unique_queries"],
         "z_histories_encoded": report["histories_encoded"],
         "z_reference_histories_encoded": plain_report["histories_encoded"],
@@ -235,7 +251,7 @@ def main() -> None:
     print(f"training                   {train_rate:,.0f} samples/s (batch {args.batch_size})")
     print(
         f"z queries                  {report['queries']} ({report['unique_queries']} unique, "
-        f"{report['no_history']} without history)"
+        f"{report['no_history']} without history, {report['track_edge']} at a track edge)"
     )
     print(
         f"histories encoded          {report['histories_encoded']} vs "
@@ -248,7 +264,7 @@ def main() -> None:
     )
     print(f"speed-up                   {figures['z_speedup']:.1f}x (max |dz| {max_diff:.2e} m)")
     if args.quality:
-        figures.update(quality(tracks, labels, index, args.quality))
+        figures.update(quality(tracks, labels, index, args.quality, args.smoothing))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2) + "\n")
 
