@@ -103,7 +103,8 @@ def test_train_config_composes_for_every_dataset(data, tmp_path):
     assert isinstance(check(cfg), TrainConfig)
     specs = model_specs(resolved)
     assert list(specs)[:2] == ["baseline", "unpredictability"]
-    assert {s.z for s in specs.values()} == {"observed", "shuffled", "stratified", "noise", "sigma"}
+    sources = {"observed", "before_start", "shuffled", "stratified", "noise", "sigma"}
+    assert {s.z for s in specs.values()} == sources
 
 
 def test_target_only_where_instantiate_builds_the_object():
@@ -135,6 +136,7 @@ def test_the_known_answer_evaluation_is_one_setting(tmp_path):
         ["baseline", "labels"],
         ["placebo_shuffled", "unpredictability"],
         ["placebo_stratified", "unpredictability"],
+        ["baseline", "unpredictability_before_start"],
     ]
     assert isinstance(check(cfg), EvaluateConfig)
 

@@ -193,9 +193,7 @@ def test_hand_computed_value(config, setting, feature, expected):
 def test_each_z_shrink_of_the_squared_gap():
     ahead = {0: (0.0, 20.0, 18.0, 1.0)}  # straight ahead: h1 = 1 (paper), sig(pi/2 / 0.1)
     # c z^2 = 1000 m^2 exceeds the squared gap (< 400 m^2).
-    paper = one_step(
-        FeatureConfig(form="paper", z_shrink="subtract", c_p=1000.0), neighbours=ahead
-    )
+    paper = one_step(FeatureConfig(form="paper", z_shrink="subtract", c_p=1000.0), neighbours=ahead)
     assert paper["phi_pz"] == pytest.approx(paper["phi_p"] * math.exp(1000.0 / 20.0**2))
     floor = one_step(FeatureConfig(z_shrink="floor", c_p=1000.0), neighbours=ahead)
     assert floor["phi_pz"] == pytest.approx(-sig(UP / 0.1), rel=1e-12)

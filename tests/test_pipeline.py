@@ -26,6 +26,8 @@ REPO = Path(__file__).resolve().parent.parent
 
 PAPER_MODELS_ONLY = (
     "~reward.models.placebo_shuffled",
+    "~reward.models.placebo_stratified",
+    "~reward.models.unpredictability_before_start",
     "~reward.models.placebo_noise",
     "~reward.models.sigma",
     "irl_bootstrap.resamples=0",

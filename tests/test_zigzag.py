@@ -41,6 +41,9 @@ from unpred.utils.options import build
 
 SLOT = NEIGHBOUR_SLOTS.index("target_preceding")
 LEAD = 2 + 30  # n + H: the first z step's history starts this many frames before x_0
+# The tiny world's tracks are short: z keeps the steps near track ends (no edge margin), so
+# LEAD stays n + H.
+KEEP = {"track_edges": "keep"}
 FAR_LANE_1_CAR = 6  # in lane 1: never in the grid of a lane-3 car
 
 
@@ -96,7 +99,7 @@ def rewards(scenes):
 
 @pytest.fixture(scope="module")
 def result(scenes, world, constant_velocity, rewards):
-    return run_zigzag(scenes, world.tracks, constant_velocity, {}, rewards, {}, {})
+    return run_zigzag(scenes, world.tracks, constant_velocity, KEEP, rewards, {}, {})
 
 
 def _vehicle(tracks: pd.DataFrame, vehicle_id: int) -> pd.DataFrame:
@@ -230,8 +233,8 @@ def test_woven_car_z_changes_and_cars_outside_its_grid_do_not(world, scenes, ran
     sc = scenes_from_tracks(
         world.tracks, "tiny", "t0", [int(scenes.ego_ids[0])], [[vid, FAR_LANE_1_CAR]], [start]
     )
-    z_old, _ = compute_z(random_predictor, world.tracks, sc)
-    z_new, _ = compute_z(random_predictor, woven_tracks, sc)
+    z_old, _ = compute_z(random_predictor, world.tracks, sc, KEEP)
+    z_new, _ = compute_z(random_predictor, woven_tracks, sc, KEEP)
     assert (z_old[0, 1] > 0).all() and torch.equal(z_new[0, 1], z_old[0, 1])
     assert (z_new[0, 0] - z_old[0, 0]).abs().mean() > 0.1 * z_old[0, 0].mean()
 
@@ -279,7 +282,7 @@ def test_run_zigzag_distances_are_those_of_its_plans(result, rewards):
 
 def test_zero_amplitude_changes_nothing(scenes, world, constant_velocity, rewards):
     flat = run_zigzag(
-        scenes, world.tracks, constant_velocity, {}, rewards, {}, {"amplitude_m": 0.0}
+        scenes, world.tracks, constant_velocity, KEEP, rewards, {}, {"amplitude_m": 0.0}
     )
     assert torch.equal(flat.woven_scene.neighbour_pos, flat.original_scene.neighbour_pos)
     assert torch.equal(flat.woven_scene.z, flat.original_scene.z)
@@ -361,12 +364,12 @@ def test_run_zigzag_reads_the_planner_section_without_its_target(
 ):
     section = {"_target_": "unpred.planning.planner.PlannerConfig", "max_itr": 5}
     with pytest.raises(ConfigError, match=r"planner\.max_itr"):
-        run_zigzag(scenes, world.tracks, constant_velocity, {}, rewards, section, {})
+        run_zigzag(scenes, world.tracks, constant_velocity, KEEP, rewards, section, {})
 
 
 def test_run_zigzag_refuses_bad_requests(scenes, world, constant_velocity, rewards):
     def run(config, chosen=rewards):
-        return run_zigzag(scenes, world.tracks, constant_velocity, {}, chosen, {}, config)
+        return run_zigzag(scenes, world.tracks, constant_velocity, KEEP, chosen, {}, config)
 
     with pytest.raises(ConfigError, match="snapshot_step=71 is outside 0..70"):
         run({"snapshot_step": 71})

@@ -11,3 +11,4 @@ two_stage:
     - [baseline, labels]
     - [placebo_shuffled, unpredictability]
     - [placebo_stratified, unpredictability]
+    - [baseline, unpredictability_before_start]

@@ -7,7 +7,8 @@ needs together with its fingerprint. Run-folder layout::
     run_dir/
       predictor/          checkpoints, TensorBoard of training, evaluation.json
       z/                  scenarios-{split}.pt: scenario batches with z filled in;
-                          sigma/scenarios-{split}.pt: the same with the sigma measure
+                          sigma/scenarios-{split}.pt: the same with the sigma measure;
+                          before_start/scenarios-{split}.pt: with the before-start window
       irl/                {model}.json: theta, feature config, normaliser, IRL result;
                           {model}-bootstrap.json: the bootstrap of theta (irl_bootstrap)
       plans/              {model}-{split}.pt: planned states/actions of one model
@@ -53,7 +54,7 @@ from unpred.unpredictability.measure import ZConfig, compute_z
 from unpred.unpredictability.sources import (
     LABELS,
     OBSERVED,
-    SIGMA,
+    PREDICTOR_VARIANTS,
     erratic_labels,
     labelled_z,
     placebo_rng,
@@ -120,46 +121,45 @@ def z_stage(
     prepared: PreparedData,
     checkpoint: Path,
     run_dir: Path,
-    measure: str | None = None,
+    variant: str | None = None,
 ) -> ScenarioSets:
     """Scenarios of every split with the unpredictability z of each neighbour at each step.
 
-    ``measure`` overrides ``predictor.z.measure`` (the sigma source); its scenarios are kept
-    in ``z/<measure>/``.
+    ``variant`` (a key of ``PREDICTOR_VARIANTS``: the sigma or before-start source) replaces
+    some ``predictor.z`` options; its scenarios are kept in ``z/<variant>/``.
     """
     config = build(ZConfig, cfg["predictor"]["z"], "predictor.z")
     out_dir = run_dir / "z"
-    if measure is not None and measure != config.measure:
-        config = replace(config, measure=measure)
-        out_dir = out_dir / measure
+    if variant is not None:
+        changed = replace(config, **PREDICTOR_VARIANTS[variant])
+        if changed != config:
+            config, out_dir = changed, out_dir / variant
+    smoothing_s = float(cfg["preprocess"]["smoothing_s"])
     fp = fingerprint(
         {k: v for k, v in asdict(config).items() if k not in _Z_RUNTIME_KEYS},
         parents=[prepared.fingerprint, file_digest(checkpoint)],
     )
+    label = "z" if out_dir == run_dir / "z" else f"z/{out_dir.name}"
     paths = {split: out_dir / f"scenarios-{split}.pt" for split in SPLITS}
     if all(stored_fingerprint(p) == fp for p in paths.values()):
-        record(_z_label(config), "reused", out_dir)
+        record(label, "reused", out_dir)
         return ScenarioSets({s: ScenarioBatch.load(p, fp)[0] for s, p in paths.items()}, fp)
 
     model = load_predictor(checkpoint, map_location=config.torch_device())
     index = TrackIndex(prepared.load_tracks())
     splits, reports = {}, {}
-    for split in tqdm(SPLITS, desc=f"unpredictability z ({config.measure})", leave=False):
+    for split in tqdm(SPLITS, desc=f"unpredictability {label}", leave=False):
         scenes = prepared.load_scenarios(split)
         if len(scenes):
-            z, reports[split] = compute_z(model, index, scenes, config)
+            z, reports[split] = compute_z(model, index, scenes, config, smoothing_s=smoothing_s)
             scenes = scenes.with_z(z)
             log.info("z on %s: %s", split, reports[split])
         scenes.save(paths[split], fp)
         splits[split] = scenes
     # Queries, de-duplication and the neighbours without a full history (z = 0), per split.
     write_json_artefact(out_dir / "report.json", fp, {"splits": reports})
-    record(_z_label(config), "computed", out_dir)
+    record(label, "computed", out_dir)
     return ScenarioSets(splits, fp)
-
-
-def _z_label(config: ZConfig) -> str:
-    return "z" if config.measure == "error" else f"z/{config.measure}"
 
 
 def scenario_sources(
@@ -172,7 +172,8 @@ def scenario_sources(
     """The scenarios of every split for each z source in ``sources``
     (unpred.unpredictability.sources).
 
-    ``observed`` and ``sigma`` come from the predictor (stored in the run folder); ``labels``
+    ``observed``, ``sigma`` and ``before_start`` come from the predictor (stored in the run
+    folder); ``labels``
     from the synthetic world's erratic labels (``reward.label_z_m``); the placebos are seeded
     transforms of the observed z, recomputed on the fly (they cost
     milliseconds) and fingerprinted by the observed z and the seed.
@@ -182,8 +183,8 @@ def scenario_sources(
     for source in dict.fromkeys(sources):
         if source in out:
             continue
-        if source == SIGMA:
-            out[source] = z_stage(cfg, prepared, checkpoint, run_dir, measure="sigma")
+        if source in PREDICTOR_VARIANTS:
+            out[source] = z_stage(cfg, prepared, checkpoint, run_dir, variant=source)
             continue
         if source == LABELS:
             value = build(RewardConfig, cfg["reward"], "reward").label_z_m

@@ -30,10 +30,11 @@ s = c z^2):
 - "subtract" (the paper's): r - s. Where s exceeds r (a neighbour closer than sqrt(c) z) the
   exponent is positive and grows like 1 / s(v)^2; at crawling speeds with a large z it
   overflows (``FeatureNormaliser.fit`` refuses such values).
-- "ratio" (default): r^2 / (r + s) = r - s r / (r + s). Equal to r at z = 0 and to r - s + O(s^2 / r)
-  for far cars, in [0, r] always (so phi_pz is bounded by its value at contact), increasing in
-  r with derivative (r^2 + 2 r s) / (r + s)^2 > 0 and curvature 2 s^2 / (r + s)^3 > 0 that are
-  smooth everywhere: the feature keeps pushing the ego away from a close unpredictable car.
+- "ratio" (default): r^2 / (r + s) = r - s r / (r + s). Equal to r at z = 0 and to
+  r - s + O(s^2 / r) for far cars, in [0, r] always (so phi_pz is bounded by its value at
+  contact), increasing in r with derivative (r^2 + 2 r s) / (r + s)^2 > 0 and curvature
+  2 s^2 / (r + s)^3 > 0 that are smooth everywhere: the feature keeps pushing the ego away
+  from a close unpredictable car.
 - "floor": r - s floored softly at 0 (a softplus of width ``eps_gap2``), the earlier smooth
   form. Inside the radius sqrt(c) z it is flat (derivative ~ 0 in the distance) and at the
   radius its curvature spikes; kept to reproduce earlier results.
@@ -279,7 +280,7 @@ def features_at(
 def _effective_gap2(
     gap2: torch.Tensor, shrink: torch.Tensor, config: FeatureConfig
 ) -> torch.Tensor:
-    """The squared gap (...) shrunk by c z^2 (...) as ``config.z_shrink`` says (module docstring)."""
+    """The squared gap (...) shrunk by c z^2 (...) as ``config.z_shrink`` says (module doc)."""
     if config.z_shrink == "ratio":
         # r - s r / (r + s); the denominator is replaced where s = 0 so that r = s = 0 (a car
         # at contact with z = 0) gives r, not 0 / 0, in the value and in every derivative.

@@ -8,6 +8,9 @@ Sources (``reward.models.<name>.z``):
 - ``observed``: the z of ``predictor.z`` (the predictor's recent error,
 docs/method/unpredictability.md).
 - ``sigma``: the predictor's own predicted uncertainty as z (``predictor.z.measure: sigma``).
+- ``before_start``: the observed measure over a window that ends at the scenario start and
+  held over the horizon (``predictor.z.window: before_start``), so that z cannot react to the
+  lane change it is meant to explain.
 - ``shuffled``: placebo; the observed z series are permuted across neighbours and scenarios
   of the split: a neighbour receives the whole z series of another (scenario, slot), so the
   marginal distribution and the temporal structure of z are kept but its link to that car's
@@ -42,8 +45,10 @@ from unpred.data.scenarios import ScenarioBatch
 from unpred.utils.errors import ConfigError, DataError
 
 OBSERVED, SIGMA, SHUFFLED, NOISE, LABELS = "observed", "sigma", "shuffled", "noise", "labels"
-STRATIFIED = "stratified"
-Z_SOURCES = (OBSERVED, SIGMA, SHUFFLED, STRATIFIED, NOISE, LABELS)
+STRATIFIED, BEFORE_START = "stratified", "before_start"
+Z_SOURCES = (OBSERVED, SIGMA, BEFORE_START, SHUFFLED, STRATIFIED, NOISE, LABELS)
+PREDICTOR_VARIANTS = {SIGMA: {"measure": "sigma"}, BEFORE_START: {"window": "before_start"}}
+"""Sources computed by the predictor with ``predictor.z`` options replaced (besides observed)."""
 PLACEBOS = (SHUFFLED, STRATIFIED, NOISE)
 STRATIFIED_BINS = 4
 """Quantile bins of the neighbour's mean speed, and of its mean gap to the ego, per slot."""

@@ -187,6 +187,7 @@ def run_zigzag(
     rewards: Mapping[str, LinearReward],
     planner_config: PlannerConfig | Mapping[str, Any] | None,
     config: Mapping[str, Any] | ZigzagConfig | None = None,
+    smoothing_s: float | None = None,
 ) -> ZigzagResult:
     """Weave one neighbour of one scenario, recompute z, plan under every reward, measure.
 
@@ -194,7 +195,9 @@ def run_zigzag(
     ``predictor`` the trained predictor z comes from (with ``zconfig``), ``rewards`` name ->
     learned reward (the pipeline's "baseline" and "unpredictability"). z of the original
     scenario is recomputed too, with the same predictor and options, so that both sides of the
-    comparison come from one computation whatever ``scenes.z`` holds.
+    comparison come from one computation whatever ``scenes.z`` holds. ``smoothing_s`` is the
+    tracks' smoothing width (``preprocess.smoothing_s``), which z's track-edge rule needs
+    (:class:`unpred.unpredictability.measure.ZConfig`).
     """
     cfg = build(ZigzagConfig, config, "zigzag")
     if not rewards:
@@ -202,7 +205,10 @@ def run_zigzag(
     planner = _planner_config(planner_config)
     z_cfg = build(ZConfig, zconfig, "predictor.z")
     slot = cfg.slot_index
-    lead = z_cfg.n_steps + predictor.sampling.history_frames
+    # Frames before the scenario start that z reads: the prediction's history, the track-edge
+    # margin and, for the before-start window, the window itself.
+    lead = z_cfg.n_steps + predictor.sampling.history_frames + z_cfg.edge_frames(smoothing_s)
+    lead += z_cfg.window_frames or 0
     index = pick_scenario(scenes, tracks, slot, lead, cfg.scenario)
     original = scenes.select([index])
     step = _snapshot_step(original, cfg.snapshot_step)
@@ -235,9 +241,13 @@ def run_zigzag(
     woven_tracks = weave_tracks(
         recorded, dataset, period, vehicle_id, cfg.amplitude_m, cfg.period_s, from_frame
     )
-    original = original.with_z(compute_z(predictor, recorded, original, z_cfg)[0])
+
+    def z_of(tracks_table: pd.DataFrame, scene: ScenarioBatch) -> torch.Tensor:
+        return compute_z(predictor, tracks_table, scene, z_cfg, smoothing_s=smoothing_s)[0]
+
+    original = original.with_z(z_of(recorded, original))
     woven = weave_scene(original, 0, slot, woven_tracks)
-    woven = woven.with_z(compute_z(predictor, woven_tracks, woven, z_cfg)[0])
+    woven = woven.with_z(z_of(woven_tracks, woven))
 
     both = ScenarioBatch.concat([original, woven])
     plans_original, plans_woven, distances, converged = {}, {}, {}, {}

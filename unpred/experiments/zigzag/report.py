@@ -116,6 +116,7 @@ def zigzag_report(
         drawn,
         cfg["planner"],
         options,
+        smoothing_s=float(cfg["preprocess"]["smoothing_s"]),
     )
     paths = write_zigzag(result, run_dir / "results", run_dir / "figures")
     log.info("zig-zag experiment: %s", ", ".join(str(p) for p in paths))
