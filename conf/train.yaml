@@ -16,6 +16,7 @@ defaults:
   - irl: laplace
   - planner: lbfgs
   - _self_
+  - method: null
   - experiment: null
   - hparams_search: null
 
