@@ -13,6 +13,7 @@ from unpred.predictor.accuracy import (
     horizon_steps,
     masked_mse,
     mixture_nll,
+    softmax_bce,
 )
 from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
 from unpred.utils.errors import ConfigError
@@ -192,3 +193,25 @@ def test_sparse_context_equals_the_dense_one():
     sparse = net.context_sparse(enc[target], taps, nbr_tap, nbr_query, nbr_cell)
     torch.testing.assert_close(sparse, dense, atol=1e-5, rtol=1e-5)
     assert b == dense.shape[0]
+
+
+def test_softmax_bce_is_the_reference_bce_of_the_softmax():
+    g = torch.Generator().manual_seed(2)
+    logits = torch.randn(7, 3, generator=g, dtype=torch.float64) * 2
+    labels = torch.randint(0, 3, (7,), generator=g)
+    probs, y = torch.softmax(logits, 1), torch.nn.functional.one_hot(labels, 3).to(logits)
+    expected = torch.nn.functional.binary_cross_entropy(probs, y)
+    torch.testing.assert_close(softmax_bce(logits, labels), expected, rtol=1e-12, atol=1e-12)
+    # Lighter than the cross-entropy: each sample's -log p(true) is shared with C classes.
+    assert softmax_bce(logits, labels) < torch.nn.functional.cross_entropy(logits, labels)
+    # Saturated logits stay finite where log(1 - softmax) would be log(0).
+    hard = torch.tensor([[60.0, -60.0, 0.0]], dtype=torch.float64)
+    value = softmax_bce(hard, torch.tensor([1]))
+    assert torch.isfinite(value) and value.item() == pytest.approx(120.0 / 3 + 60.0 / 3, rel=1e-6)
+
+
+def test_softmax_bce_gradient_matches_finite_differences():
+    g = torch.Generator().manual_seed(3)
+    logits = torch.randn(5, 3, generator=g, dtype=torch.float64, requires_grad=True)
+    labels = torch.randint(0, 3, (5,), generator=g)
+    assert torch.autograd.gradcheck(lambda x: softmax_bce(x, labels), (logits,))

@@ -230,3 +230,38 @@ def test_empty_world_has_no_training_samples():
     )
     with pytest.raises(ConfigError, match="no training samples"):
         PredictorDataModule(short, SamplingConfig(), DataConfig()).setup()
+
+
+def test_same_split_neighbours_leave_other_splits_cells_empty(datamodule, world):
+    same = PredictorDataModule(
+        world.tracks, SamplingConfig(), DataConfig(stride_frames=5, neighbour_splits="same")
+    )
+    same.setup()
+    split_of = vehicle_splits(world.tracks).set_index(["dataset", "period", "vehicle_id"])["split"]
+    idx = datamodule.index
+    crossing = 0
+    for name in ("train", "test"):
+        everyone, own = datamodule.sets[name], same.sets[name]
+        assert np.array_equal(everyone.target_row, own.target_row)
+        for i in range(len(everyone)):
+            rows = everyone.nbr_row[everyone.nbr_ptr[i] : everyone.nbr_ptr[i + 1]]
+            cells = everyone.nbr_cell[everyone.nbr_ptr[i] : everyone.nbr_ptr[i + 1]]
+            keys = idx.vkey[rows]
+            splits = np.array(
+                [
+                    split_of[(*idx.group_names[idx.vehicle_group[k]], idx.vehicle_id[k])]
+                    for k in keys
+                ]
+            )
+            kept = splits == name
+            crossing += int((~kept).sum())
+            # The same grid with the other splits' cars taken out, their cells left empty.
+            got = slice(own.nbr_ptr[i], own.nbr_ptr[i + 1])
+            assert np.array_equal(own.nbr_row[got], rows[kept])
+            assert np.array_equal(own.nbr_cell[got], cells[kept])
+    assert crossing > 0  # the default grids do hold cars of other splits
+
+
+def test_bad_data_config_is_a_config_error():
+    with pytest.raises(ConfigError, match="predictor.data.neighbour_splits='train'"):
+        build(DataConfig, {"neighbour_splits": "train"}, "predictor.data")

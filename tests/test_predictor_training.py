@@ -3,27 +3,32 @@
 import json
 import pickle
 import shutil
-from dataclasses import replace
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
+from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tiny_world import make_tiny_world, tiny_config
 
+from unpred.predictor.accuracy import bivariate_nll, masked_mean, softmax_bce
 from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
-from unpred.predictor.lit import LitPredictor
+from unpred.predictor.lit import LitPredictor, TrainingConfig
 from unpred.predictor.samples import SamplingConfig
 from unpred.predictor.training import (
     MARKER,
     STAGE_DIR,
+    CallbacksConfig,
     PredictorSetup,
     predictor_fingerprint,
     train_or_load_predictor,
 )
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 
 @pytest.fixture(scope="module")
@@ -194,3 +199,89 @@ def test_resume_continues_from_the_last_epoch(trained, world, tmp_path, monkeypa
     cfg = tiny_config(resume="last", **{"training.train_epochs": 2})
     path = train_or_load_predictor(cfg, world.tracks, tmp_path)
     assert epochs == [2] and path.is_file()
+
+
+def test_best_checkpoint_is_an_nll_epoch(trained):
+    # tiny_config: one MSE epoch (0), then one NLL epoch (1).
+    _, path = trained
+    assert torch.load(path, map_location="cpu", weights_only=True)["epoch"] == 1
+
+
+class _ScriptedNll(pl.LightningModule):
+    """Logs a fixed val/nll per epoch, lowest in the first (an MSE epoch in the stage)."""
+
+    NLL = (1.0, 3.0, 2.0, 4.0)
+
+    def __init__(self):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+
+    def training_step(self, batch, batch_idx):
+        return (self.weight - batch[0]).pow(2).sum()
+
+    def validation_step(self, batch, batch_idx):
+        self.log("val/nll", self.NLL[self.current_epoch])
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+@pytest.mark.parametrize(
+    ("monitor", "first", "best_epoch"),
+    [("val/nll", 0, 0), ("val/nll", 1, 2), ("val/nll", 3, 3), (None, 1, 3)],
+)
+def test_phase_checkpoint_picks_the_best_from_its_first_epoch(tmp_path, monitor, first, best_epoch):
+    data = torch.utils.data.DataLoader(torch.ones(2, 1), batch_size=1)
+    config = build(CallbacksConfig, {"model_checkpoint": {"monitor": monitor}}, "callbacks")
+    checkpoint = instantiate(asdict(config.model_checkpoint), dirpath=str(tmp_path))
+    checkpoint.monitor_from_epoch = first
+    trainer = pl.Trainer(
+        max_epochs=len(_ScriptedNll.NLL),
+        callbacks=[checkpoint],
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )
+    trainer.fit(_ScriptedNll(), data, data)
+    assert Path(checkpoint.best_model_path) == tmp_path / "best.ckpt"
+    assert torch.load(checkpoint.best_model_path, weights_only=True)["epoch"] == best_epoch
+
+
+def test_reference_bce_is_the_manoeuvre_loss_when_asked(world):
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=10))
+    dm.setup()
+    batch = dm.sets["train"].collate(np.arange(64))
+    losses = {}
+    for name in ("cross_entropy", "reference_bce"):
+        torch.manual_seed(0)
+        lit = LitPredictor(training={"pretrain_epochs": 0, "maneuver_loss": name})
+        losses[name], parts = lit.training_loss(batch)
+    lat, lon = lit._one_hot(batch)
+    pred, lat_logits, lon_logits = lit.model(batch.hist, batch.nbrs, batch.nbr_index, lat, lon)
+    nll = masked_mean(bivariate_nll(pred, batch.fut), batch.fut_mask)
+    bce = softmax_bce(lat_logits, batch.lat) + softmax_bce(lon_logits, batch.lon)
+    torch.testing.assert_close(losses["reference_bce"], nll + bce)
+    torch.testing.assert_close(parts["maneuver_loss"], bce)
+    assert losses["cross_entropy"] > losses["reference_bce"]
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"pretrain_epochs": 0, "train_epochs": 0}, "at least one"),
+        ({"maneuver_loss": "bce"}, "maneuver_loss='bce'"),
+        ({"checkpoint_monitor_from_epoch": -1}, "checkpoint_monitor_from_epoch=-1"),
+    ],
+)
+def test_bad_training_config_is_a_config_error(values, message):
+    with pytest.raises(ConfigError, match=message):
+        build(TrainingConfig, values, "predictor.training")
+
+
+def test_checkpoint_epoch_defaults_to_the_first_nll_epoch():
+    assert TrainingConfig(pretrain_epochs=4).first_checkpoint_epoch == 4
+    assert (
+        TrainingConfig(pretrain_epochs=4, checkpoint_monitor_from_epoch=0).first_checkpoint_epoch
+        == 0
+    )

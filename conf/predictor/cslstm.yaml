@@ -7,3 +7,6 @@
 # samples at one per second of track, of which 20,000 are drawn). The reference NGSIM
 # training used every sample (every 0.2 s) for the same 5 + 3 epochs:
 #   predictor.data.stride_frames=2 predictor.data.max_train_samples=null
+# Where this differs from the reference CS-LSTM code, and the options that give its choices
+# (training.maneuver_loss=reference_bce, data.neighbour_splits=same, ...): the table in
+# docs/method/predictor.md#departures-from-the-reference-code.

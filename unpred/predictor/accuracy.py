@@ -46,6 +46,23 @@ def bivariate_nll(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return _LOG_2PI + torch.log(sx) + torch.log(sy) + 0.5 * torch.log(one_minus) + 0.5 * quad
 
 
+def softmax_bce(logits: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """The reference's manoeuvre loss: ``BCELoss`` of the softmax against the one-hot labels.
+
+    ``logits (B, C)``, ``labels (B,)`` int64 -> ``()``: the mean over all B x C entries of
+    ``-(y log p + (1 - y) log(1 - p))`` with ``p = softmax(logits)``. Computed from the logits
+    (``log(1 - p_c)`` is the log-sum-exp of the other logits minus that of all), so it stays
+    finite where the softmax saturates; needs C >= 2.
+    """
+    c = logits.shape[1]
+    log_p = torch.log_softmax(logits, dim=1)
+    diagonal = torch.eye(c, dtype=torch.bool, device=logits.device)
+    others = logits[:, None, :].expand(-1, c, -1).masked_fill(diagonal, -math.inf)
+    log_not = torch.logsumexp(others, dim=2) - torch.logsumexp(logits, dim=1, keepdim=True)
+    y = torch.nn.functional.one_hot(labels, c).to(logits.dtype)
+    return -(y * log_p + (1.0 - y) * log_not).mean()
+
+
 def mixture_nll(pred: torch.Tensor, log_prob: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Per-point mixture NLL: ``pred (B, C, F, 5)``, ``log_prob (B, C)``, ``target (B, F, 2)``.
 

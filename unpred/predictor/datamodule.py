@@ -1,8 +1,9 @@
 """LightningDataModule of predictor samples from the canonical tracks table.
 
 The train/val/test samples follow the CS-LSTM split (:class:`VehicleSplit`, applied by
-``unpred.data.splits``); see
-``unpred.predictor.samples`` for what a sample is and why neighbours are visible across splits.
+``unpred.data.splits``); see ``unpred.predictor.samples`` for what a sample is. Neighbours come
+from every split (``neighbour_splits: all``) or from the target's only (``same``, the reference
+code's).
 
 Budget knobs (``predictor.data``): a sample every ``stride_frames`` frames of each vehicle and
 at most ``max_samples[split]`` per split, drawn with the seed.
@@ -47,9 +48,19 @@ class VehicleSplit:
             )
 
 
+NEIGHBOUR_SPLITS = ("all", "same")
+
+
 @dataclass(frozen=True)
 class DataConfig:
-    """How many samples to draw and how to batch them (``predictor.data``)."""
+    """How many samples to draw and how to batch them (``predictor.data``).
+
+    ``neighbour_splits``: which cars may be a sample's grid neighbours. ``all`` (default): every
+    car on the road, whatever its split (the split decides which cars are trained and tested
+    on, not which are around them). ``same``: only cars of the target's own split, as in the
+    reference code, whose training set holds the training split's tracks alone; a neighbour of
+    another split leaves its cell empty (the grid is still built from every car).
+    """
 
     stride_frames: int = 10  # one sample per vehicle every this many frames (1 s of track)
     max_train_samples: int | None = 20000  # drawn with the seed; None: all
@@ -58,11 +69,17 @@ class DataConfig:
     batch_size: int = 128
     eval_batch_size: int = 512  # validation/test batches (no gradients, so larger is cheaper)
     num_workers: int = 0  # batches are cheap vectorised gathers; workers cost a core
+    neighbour_splits: str = "all"  # "all" or "same" (the reference code's)
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "eval_batch_size", "stride_frames"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"predictor.data.{name} must be >= 1, got {getattr(self, name)}")
+        if self.neighbour_splits not in NEIGHBOUR_SPLITS:
+            raise ConfigError(
+                f"predictor.data.neighbour_splits={self.neighbour_splits!r}; "
+                f"expected one of {NEIGHBOUR_SPLITS}"
+            )
 
     def max_samples(self, split: str) -> int | None:
         return getattr(self, f"max_{split}_samples")
@@ -103,7 +120,8 @@ class PredictorDataModule(pl.LightningDataModule):
                 self.data.max_samples(split),
                 self.seed + i,
             )
-            self.sets[split] = build_sample_set(self.index, rows, self.sampling)
+            neighbours = splits == split if self.data.neighbour_splits == "same" else None
+            self.sets[split] = build_sample_set(self.index, rows, self.sampling, neighbours)
         log.info(
             "predictor samples: %s",
             ", ".join(f"{k}={len(v)}" for k, v in self.sets.items()),

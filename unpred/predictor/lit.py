@@ -1,8 +1,9 @@
 """LightningModule around :class:`CSLSTM`: the two-phase training, metrics and figures.
 
 Phase 1 (``pretrain_epochs``): mean squared distance of the means of the true manoeuvre's
-prediction. Phase 2 (``train_epochs``): its bivariate-normal NLL plus the cross-entropy of the
-two manoeuvre heads (NLL alone for the manoeuvre-free variant). Validation and test score the
+prediction. Phase 2 (``train_epochs``): its bivariate-normal NLL plus the loss of the two
+manoeuvre heads (``maneuver_loss``: cross-entropy, or the reference's BCE of the softmax; NLL
+alone for the manoeuvre-free variant). Validation and test score the
 full mixture: RMSE of the most probable class's mean and the mixture NLL, beside constant
 velocity on the same samples (``unpred.predictor.accuracy``).
 
@@ -31,6 +32,7 @@ from unpred.predictor.accuracy import (
     masked_mse,
     mixture_nll,
     most_probable,
+    softmax_bce,
 )
 from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
 from unpred.predictor.samples import PredictorBatch, SamplingConfig
@@ -45,28 +47,60 @@ log = logging.getLogger(__name__)
 FIGURE_SAMPLES = 6
 
 
+MANEUVER_LOSSES = ("cross_entropy", "reference_bce")
+
+
 @dataclass(frozen=True)
 class TrainingConfig:
-    """The two-phase training (``predictor.training``)."""
+    """The two-phase training (``predictor.training``).
+
+    - ``maneuver_loss``: the loss of the two manoeuvre heads in phase 2, ``cross_entropy``
+      (default: ``-log p`` of the true class) or ``reference_bce`` (the reference code's
+      ``BCELoss`` of the softmax against the one-hot label, averaged over the classes too,
+      :func:`~unpred.predictor.accuracy.softmax_bce`; about a half to a third of the weight).
+    - ``checkpoint_monitor_from_epoch``: the first epoch the best checkpoint may come from
+      (``callbacks.model_checkpoint``, by ``val/nll``). ``None`` (default): the first NLL
+      epoch, ``pretrain_epochs``, since the sigmas of an MSE epoch are untrained and its NLL
+      says nothing; ``0``: every epoch (the former behaviour). No eligible epoch (e.g.
+      ``train_epochs: 0``): the stage uses the last checkpoint.
+    """
 
     pretrain_epochs: int = 5  # MSE on the means
-    train_epochs: int = 3  # NLL + manoeuvre cross-entropy
+    train_epochs: int = 3  # NLL + manoeuvre loss
     lr: float = 1.0e-3  # Adam
     grad_clip: float = 10.0  # gradient-norm clip
     seed: int = 0  # Lightning's seed_everything before training; also draws the samples
+    maneuver_loss: str = "cross_entropy"  # or "reference_bce" (the reference code's)
+    checkpoint_monitor_from_epoch: int | None = None  # None: the first NLL epoch; 0: any
 
     def __post_init__(self) -> None:
-        if self.pretrain_epochs < 0 or self.train_epochs < 0:
+        if self.pretrain_epochs < 0 or self.train_epochs < 0 or self.epochs < 1:
             raise ConfigError(
-                "predictor.training: epochs must be >= 0, got "
+                "predictor.training: epochs must be >= 0 and at least one in all, got "
                 f"pretrain_epochs={self.pretrain_epochs}, train_epochs={self.train_epochs}"
             )
         if not self.lr > 0:
             raise ConfigError(f"predictor.training.lr must be > 0, got {self.lr}")
+        if self.maneuver_loss not in MANEUVER_LOSSES:
+            raise ConfigError(
+                f"predictor.training.maneuver_loss={self.maneuver_loss!r}; "
+                f"expected one of {MANEUVER_LOSSES}"
+            )
+        start = self.checkpoint_monitor_from_epoch
+        if start is not None and start < 0:
+            raise ConfigError(
+                f"predictor.training.checkpoint_monitor_from_epoch={start}: must be >= 0 or null"
+            )
 
     @property
     def epochs(self) -> int:
         return self.pretrain_epochs + self.train_epochs
+
+    @property
+    def first_checkpoint_epoch(self) -> int:
+        """The first epoch the best checkpoint may come from."""
+        start = self.checkpoint_monitor_from_epoch
+        return self.pretrain_epochs if start is None else start
 
 
 class LitPredictor(pl.LightningModule):
@@ -130,8 +164,13 @@ class LitPredictor(pl.LightningModule):
         parts = {"nll": nll}
         loss = nll
         if self.model_config.use_maneuvers:
-            ce = nnf.cross_entropy(lat_logits, batch.lat) + nnf.cross_entropy(lon_logits, batch.lon)
-            parts["maneuver_ce"] = ce
+            if self.training_config.maneuver_loss == "reference_bce":
+                ce = softmax_bce(lat_logits, batch.lat) + softmax_bce(lon_logits, batch.lon)
+            else:
+                ce = nnf.cross_entropy(lat_logits, batch.lat) + nnf.cross_entropy(
+                    lon_logits, batch.lon
+                )
+            parts["maneuver_loss"] = ce
             loss = loss + ce
         return loss, parts
 

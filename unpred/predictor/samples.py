@@ -21,10 +21,12 @@ Histories are offsets from a reference point:
   the reference implementation; a neighbour's encoding is then specific to each target.
 Futures are always relative to the target's current position.
 
-Neighbours come from the whole period file whatever their split: the split decides which
-targets are trained and tested on, not which cars are on the road around them (as in the
-reference implementation, whose neighbour tracks are the whole file). A test target is thus
-never a training target, although its neighbours may be.
+By default neighbours come from the whole period file whatever their split: the split decides
+which targets are trained and tested on, not which cars are on the road around them. A test
+target is thus never a training target, although its neighbours may be. The reference code
+keeps only the split's own tracks (its training set holds the training vehicles alone, so a
+neighbour of another split has no history and its cell stays empty): ``build_sample_set`` with
+``neighbour_vehicles`` (``predictor.data.neighbour_splits: same``).
 """
 
 from __future__ import annotations
@@ -438,12 +440,36 @@ def maneuver_labels(
     return lat.astype(np.int64), lon.astype(np.int64)
 
 
-def build_sample_set(index: TrackIndex, rows: np.ndarray, sampling: SamplingConfig) -> SampleSet:
-    """Neighbours, future lengths and labels of the sample ``rows (S,)``."""
+def build_sample_set(
+    index: TrackIndex,
+    rows: np.ndarray,
+    sampling: SamplingConfig,
+    neighbour_vehicles: np.ndarray | None = None,
+) -> SampleSet:
+    """Neighbours, future lengths and labels of the sample ``rows (S,)``.
+
+    ``neighbour_vehicles (V,)`` bool, per vehicle key: the cars that may be neighbours (None:
+    all). The grid is built from every car first, so a cell whose nearest car is not allowed
+    stays empty rather than taking another car, as in the reference code.
+    """
     ptr, nbr_row, nbr_cell = index.grid_neighbours(rows, sampling)
+    if neighbour_vehicles is not None:
+        ptr, nbr_row, nbr_cell = _keep_edges(
+            ptr, nbr_row, nbr_cell, neighbour_vehicles[index.vkey[nbr_row]]
+        )
     fut_len = np.minimum(index.rows_ahead(rows) // sampling.frame_step, sampling.future_len)
     lat, lon = maneuver_labels(index, rows, sampling)
     return SampleSet(index, sampling, rows, ptr, nbr_row, nbr_cell, fut_len, lat, lon)
+
+
+def _keep_edges(
+    ptr: np.ndarray, nbr_row: np.ndarray, nbr_cell: np.ndarray, keep: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The CSR neighbour arrays without the edges where ``keep (E,)`` is False."""
+    query = np.repeat(np.arange(len(ptr) - 1), np.diff(ptr))[keep]
+    out = np.zeros_like(ptr)
+    np.cumsum(np.bincount(query, minlength=len(ptr) - 1), out=out[1:])
+    return out, nbr_row[keep], nbr_cell[keep]
 
 
 def vehicle_split_array(

@@ -7,8 +7,8 @@
   fingerprint (:func:`predictor_fingerprint`: the predictor's config, the vehicle split, the
   trainer and the content of the tracks), its best checkpoint;
 - else it trains: ``seed_everything(seed)``, ``pretrain_epochs`` of MSE then ``train_epochs``
-  of NLL + manoeuvre cross-entropy, with the Lightning Trainer (``trainer``), ModelCheckpoint
-  (``callbacks.model_checkpoint``: the best by ``val/nll`` and the last epoch) and
+  of NLL + manoeuvre loss, with the Lightning Trainer (``trainer``), ModelCheckpoint
+  (``callbacks.model_checkpoint``: the best NLL epoch by ``val/nll`` and the last epoch) and
   TensorBoardLogger (``logger.tensorboard``) instantiated from the config, under
   ``run_dir/predictor``; ``predictor.resume`` (``last`` or a path) continues an interrupted
   run. Then the best checkpoint is scored on the test split beside constant velocity, to
@@ -35,6 +35,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from unpred.predictor.accuracy import write_metrics
+from unpred.predictor.callbacks import PhaseModelCheckpoint
 from unpred.predictor.checkpoint import load_compatible
 from unpred.predictor.cslstm import CSLSTMArchitecture
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
@@ -85,11 +86,14 @@ class ModelCheckpointConfig:
     """Lightning's ModelCheckpoint (``callbacks.model_checkpoint``): ``best.ckpt`` by the
     validation NLL and ``last.ckpt``, both in ``run_dir/predictor/checkpoints`` (the stage sets
     ``dirpath``). No version counter: a retrained predictor overwrites the files rather than
-    writing ``best-v1.ckpt`` beside a stale ``best.ckpt``."""
+    writing ``best-v1.ckpt`` beside a stale ``best.ckpt``. The class is
+    :class:`~unpred.predictor.callbacks.PhaseModelCheckpoint`, which takes the best only from
+    ``predictor.training.checkpoint_monitor_from_epoch`` on (the NLL epochs by default); with
+    ``_target_: lightning.pytorch.callbacks.ModelCheckpoint`` every epoch competes."""
 
-    _target_: str = "lightning.pytorch.callbacks.ModelCheckpoint"
+    _target_: str = "unpred.predictor.callbacks.PhaseModelCheckpoint"
     filename: str = BEST
-    monitor: str = "val/nll"
+    monitor: str | None = "val/nll"  # null: best.ckpt is the latest epoch (the reference's)
     mode: str = "min"
     save_top_k: int = 1
     save_last: bool = True
@@ -256,6 +260,8 @@ def train_or_load_predictor(
     )
     ckpt_dir = out_dir / CHECKPOINTS
     checkpoint = instantiate(asdict(setup.callbacks.model_checkpoint), dirpath=str(ckpt_dir))
+    if isinstance(checkpoint, PhaseModelCheckpoint):
+        checkpoint.monitor_from_epoch = setup.training.first_checkpoint_epoch
     trainer = build_trainer(setup, out_dir, [checkpoint])
     trainer.fit(
         lit,
@@ -263,6 +269,7 @@ def train_or_load_predictor(
         ckpt_path=_resume_path(pcfg.get("resume"), ckpt_dir),
         weights_only=True,
     )
+    # No best when no epoch was eligible (no NLL epoch): the last one is used.
     best = Path(checkpoint.best_model_path or checkpoint.last_model_path)
     # Every process takes part in the test (metrics are summed across them); one writes.
     metrics = evaluate_on_test(trainer, lit, datamodule, best)
