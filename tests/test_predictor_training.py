@@ -18,7 +18,7 @@ from unpred.predictor.accuracy import bivariate_nll, masked_mean, softmax_bce
 from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
 from unpred.predictor.lit import LitPredictor, TrainingConfig
-from unpred.predictor.samples import SamplingConfig
+from unpred.predictor.samples import SamplingConfig, SharedBatch
 from unpred.predictor.training import (
     MARKER,
     STAGE_DIR,
@@ -285,3 +285,69 @@ def test_checkpoint_epoch_defaults_to_the_first_nll_epoch():
         TrainingConfig(pretrain_epochs=4, checkpoint_monitor_from_epoch=0).first_checkpoint_epoch
         == 0
     )
+
+
+@pytest.mark.parametrize("pretraining", [True, False])
+def test_shared_batch_has_the_plain_batchs_loss_and_gradients(world, pretraining):
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=5))
+    dm.setup()
+    samples = dm.sets["train"]
+    # Two frames' samples, as frame batching groups them: most neighbours are shared.
+    frames = dm.index.frame[samples.target_row]
+    ids = np.flatnonzero(np.isin(frames, np.unique(frames)[[20, 21]]))
+    shared = samples.collate_shared(ids)
+    plain = samples.collate(ids)
+    assert shared.hist.shape[0] < plain.hist.shape[0] + plain.nbrs.shape[0]
+    torch.manual_seed(0)
+    lit = LitPredictor(training={"pretrain_epochs": 1 if pretraining else 0}).double()
+    torch.nn.init.normal_(lit.model.op.weight, std=0.05)  # means that depend on the inputs
+    results = []
+    for batch in (plain, shared):
+        batch = replace(batch, hist=batch.hist.double(), fut=batch.fut.double())
+        if hasattr(batch, "nbrs"):
+            batch = replace(batch, nbrs=batch.nbrs.double())
+        lit.zero_grad()
+        loss, _ = lit.training_loss(batch)
+        loss.backward()
+        grads = [
+            torch.zeros_like(p) if p.grad is None else p.grad.clone() for p in lit.parameters()
+        ]
+        results.append((loss.detach(), grads))
+    (loss_plain, grads_plain), (loss_shared, grads_shared) = results
+    torch.testing.assert_close(loss_shared, loss_plain, rtol=1e-12, atol=0.0)
+    for g_shared, g_plain in zip(grads_shared, grads_plain, strict=True):
+        torch.testing.assert_close(g_shared, g_plain, rtol=1e-9, atol=1e-12)
+    assert sum(g.abs().sum() for g in grads_plain) > 0
+
+
+def test_shared_batch_expands_to_the_plain_batch(world):
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=5))
+    dm.setup()
+    ids = np.arange(0, 200, 3)
+    plain, shared = dm.sets["val"].collate(ids), dm.sets["val"].collate_shared(ids)
+    for name, value in asdict(shared.expand(39)).items():
+        assert torch.equal(value, getattr(plain, name)), name
+
+
+def test_frame_batches_keep_frames_together_and_reshuffle_each_epoch(world):
+    data = DataConfig(stride_frames=5, batch_size=32, batching="frame")
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), data, seed=4)
+    dm.setup()
+    loader = dm.train_dataloader()
+    samples = dm.sets["train"]
+    key = dm.index.frame[samples.target_row]
+    orders = []
+    for epoch in (0, 1, 0):
+        loader.sampler.set_epoch(epoch)
+        order = np.fromiter(iter(loader.sampler), dtype=np.int64)
+        assert np.array_equal(np.sort(order), np.arange(len(samples)))
+        # Each frame's samples are one run of the order.
+        assert (np.diff(key[order]) != 0).sum() == len(np.unique(key)) - 1
+        orders.append(order)
+    assert not np.array_equal(orders[0], orders[1]) and np.array_equal(orders[0], orders[2])
+    batch = next(iter(loader))
+    assert isinstance(batch, SharedBatch) and len(batch) == 32
+    with pytest.raises(ConfigError, match="history_reference='own'"):
+        PredictorDataModule(world.tracks, SamplingConfig(history_reference="target"), data)
+    with pytest.raises(ConfigError, match="batching='frames'"):
+        build(DataConfig, {"batching": "frames"}, "predictor.data")

@@ -239,6 +239,32 @@ class CSLSTM(nn.Module):
         lat_logits, lon_logits = self.maneuver_logits(ctx)
         return self.decode(ctx, self.last_step(hist), lat, lon), lat_logits, lon_logits
 
+    def forward_shared(
+        self,
+        hist: torch.Tensor,
+        target_slot: torch.Tensor,
+        nbr_slot: torch.Tensor,
+        nbr_query: torch.Tensor,
+        nbr_cell: torch.Tensor,
+        lat: torch.Tensor | None = None,
+        lon: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``forward`` from distinct histories, each encoded once (``history_reference: own``).
+
+        ``hist (U, T, 2)``; ``target_slot (B,)`` the row of each target; per neighbour
+        ``nbr_slot (E,)`` its row, ``nbr_query (E,)`` its target and ``nbr_cell (E,)`` its cell
+        (:class:`~unpred.predictor.samples.SharedBatch`). The social tensor goes through
+        ``context_sparse``. Equal to ``forward`` on the expanded batch up to float rounding, in
+        value and in gradient.
+        """
+        enc = self.encode(hist)
+        ctx = self.context_sparse(
+            enc[target_slot], self.tap_projections(enc), nbr_slot, nbr_query, nbr_cell
+        )
+        lat_logits, lon_logits = self.maneuver_logits(ctx)
+        velocity = self.last_step(hist[target_slot])
+        return self.decode(ctx, velocity, lat, lon), lat_logits, lon_logits
+
     def decode_all(
         self, ctx: torch.Tensor, velocity: torch.Tensor, steps: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:

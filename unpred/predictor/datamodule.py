@@ -12,11 +12,13 @@ at most ``max_samples[split]`` per split, drawn with the seed.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import lightning.pytorch as pl
+import numpy as np
 import pandas as pd
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, Sampler
 
 from unpred.data.splits import SPLITS
 from unpred.predictor.samples import (
@@ -49,6 +51,7 @@ class VehicleSplit:
 
 
 NEIGHBOUR_SPLITS = ("all", "same")
+BATCHINGS = ("sample", "frame")
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,14 @@ class DataConfig:
     on, not which are around them). ``same``: only cars of the target's own split, as in the
     reference code, whose training set holds the training split's tracks alone; a neighbour of
     another split leaves its cell empty (the grid is still built from every car).
+
+    ``batching``: how training batches are drawn. ``sample`` (default): ``batch_size`` samples
+    shuffled independently. ``frame``: the samples of one (period, frame) stay together, the
+    frames in a new random order each epoch (:class:`FrameGroupedSampler`), and each batch
+    stores and encodes every distinct history once (:class:`SharedBatch`): the cars of a frame
+    are each other's neighbours, so a batch holds about a third as many histories (needs
+    ``sampling.history_reference: own``; the loss and gradients of a batch are those of the
+    same samples batched plainly). Validation and test batches are plain either way.
     """
 
     stride_frames: int = 10  # one sample per vehicle every this many frames (1 s of track)
@@ -70,11 +81,16 @@ class DataConfig:
     eval_batch_size: int = 512  # validation/test batches (no gradients, so larger is cheaper)
     num_workers: int = 0  # batches are cheap vectorised gathers; workers cost a core
     neighbour_splits: str = "all"  # "all" or "same" (the reference code's)
+    batching: str = "sample"  # "sample" or "frame" (shared histories, faster)
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "eval_batch_size", "stride_frames"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"predictor.data.{name} must be >= 1, got {getattr(self, name)}")
+        if self.batching not in BATCHINGS:
+            raise ConfigError(
+                f"predictor.data.batching={self.batching!r}; expected one of {BATCHINGS}"
+            )
         if self.neighbour_splits not in NEIGHBOUR_SPLITS:
             raise ConfigError(
                 f"predictor.data.neighbour_splits={self.neighbour_splits!r}; "
@@ -83,6 +99,34 @@ class DataConfig:
 
     def max_samples(self, split: str) -> int | None:
         return getattr(self, f"max_{split}_samples")
+
+
+class FrameGroupedSampler(Sampler[int]):
+    """Sample indices with the samples of each frame together, the frames shuffled per epoch.
+
+    ``frame_keys (S,)``: any integer that is equal for the samples of one (period, frame). The
+    order of epoch ``e`` is drawn from ``(seed, e)``: Lightning calls :meth:`set_epoch` before
+    each epoch (without it, as inside a distributed wrapper, each pass counts one epoch on).
+    Within a frame the samples keep their order. A DataLoader cuts the order into batches.
+    """
+
+    def __init__(self, frame_keys: np.ndarray, seed: int) -> None:
+        _, self._frame_of = np.unique(np.asarray(frame_keys), return_inverse=True)
+        self._n_frames = int(self._frame_of.max()) + 1 if len(self._frame_of) else 0
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return len(self._frame_of)
+
+    def __iter__(self) -> Iterator[int]:
+        rng = np.random.default_rng([self.seed, self.epoch])
+        self.epoch += 1
+        rank = rng.permutation(self._n_frames)
+        yield from np.argsort(rank[self._frame_of], kind="stable").tolist()
 
 
 class PredictorDataModule(pl.LightningDataModule):
@@ -97,6 +141,12 @@ class PredictorDataModule(pl.LightningDataModule):
         seed: int = 0,
     ) -> None:
         super().__init__()
+        if data.batching == "frame" and sampling.history_reference != "own":
+            raise ConfigError(
+                "predictor.data.batching='frame' shares each history between the grids it is "
+                "in, which needs predictor.sampling.history_reference='own', got "
+                f"{sampling.history_reference!r}"
+            )
         self.tracks = tracks
         self.sampling = sampling
         self.data = data
@@ -144,7 +194,20 @@ class PredictorDataModule(pl.LightningDataModule):
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader("train", True, self.data.batch_size)
+        if self.data.batching == "sample":
+            return self._loader("train", True, self.data.batch_size)
+        samples = self.sets["train"]
+        rows = samples.target_row
+        keys = samples.index.group[rows] * (int(samples.index.frame.max()) + 1)
+        keys = keys + samples.index.frame[rows]
+        return DataLoader(
+            range(len(samples)),
+            batch_size=self.data.batch_size,
+            sampler=FrameGroupedSampler(keys, self.seed),
+            collate_fn=samples.collate_shared,
+            num_workers=self.data.num_workers,
+            persistent_workers=self.data.num_workers > 0,
+        )
 
     def val_dataloader(self) -> DataLoader:
         return self._loader("val", False, self.data.eval_batch_size)

@@ -35,7 +35,7 @@ from unpred.predictor.accuracy import (
     softmax_bce,
 )
 from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
-from unpred.predictor.samples import PredictorBatch, SamplingConfig
+from unpred.predictor.samples import PredictorBatch, SamplingConfig, SharedBatch
 from unpred.utils.errors import ConfigError
 from unpred.utils.options import build
 
@@ -140,11 +140,13 @@ class LitPredictor(pl.LightningModule):
         return self.current_epoch < self.training_config.pretrain_epochs
 
     def transfer_batch_to_device(
-        self, batch: PredictorBatch, device: torch.device, dataloader_idx: int
-    ) -> PredictorBatch:
+        self, batch: PredictorBatch | SharedBatch, device: torch.device, dataloader_idx: int
+    ) -> PredictorBatch | SharedBatch:
         return batch.to(device)
 
-    def _one_hot(self, batch: PredictorBatch) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    def _one_hot(
+        self, batch: PredictorBatch | SharedBatch
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         c = self.model_config
         if not c.use_maneuvers:
             return None, None
@@ -152,10 +154,26 @@ class LitPredictor(pl.LightningModule):
         lon = nnf.one_hot(batch.lon, c.num_lon).to(batch.hist)
         return lat, lon
 
-    def training_loss(self, batch: PredictorBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The loss of the current phase and its parts."""
+    def training_loss(
+        self, batch: PredictorBatch | SharedBatch
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The loss of the current phase and its parts; a :class:`SharedBatch` (frame-grouped
+        batches) encodes each distinct history once, with the same loss and gradients."""
         lat, lon = self._one_hot(batch)
-        pred, lat_logits, lon_logits = self.model(batch.hist, batch.nbrs, batch.nbr_index, lat, lon)
+        if isinstance(batch, SharedBatch):
+            pred, lat_logits, lon_logits = self.model.forward_shared(
+                batch.hist,
+                batch.target_slot,
+                batch.nbr_slot,
+                batch.nbr_query,
+                batch.nbr_cell,
+                lat,
+                lon,
+            )
+        else:
+            pred, lat_logits, lon_logits = self.model(
+                batch.hist, batch.nbrs, batch.nbr_index, lat, lon
+            )
         mask = batch.fut_mask
         if self.pretraining:
             mse = masked_mse(pred[..., :2], batch.fut, mask)
@@ -175,7 +193,7 @@ class LitPredictor(pl.LightningModule):
         return loss, parts
 
     # --- Lightning hooks ------------------------------------------------------------------
-    def training_step(self, batch: PredictorBatch, batch_idx: int) -> torch.Tensor:
+    def training_step(self, batch: PredictorBatch | SharedBatch, batch_idx: int) -> torch.Tensor:
         loss, parts = self.training_loss(batch)
         n = len(batch)
         self.log("train/loss", loss, prog_bar=True, batch_size=n)

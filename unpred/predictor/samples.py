@@ -32,7 +32,7 @@ neighbour of another split has no history and its cell stays empty): ``build_sam
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -318,10 +318,51 @@ class PredictorBatch:
     lon: torch.Tensor
 
     def to(self, device: torch.device | str) -> PredictorBatch:
-        return PredictorBatch(**{k: v.to(device) for k, v in asdict(self).items()})
+        return PredictorBatch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
 
     def __len__(self) -> int:
         return self.hist.shape[0]
+
+
+@dataclass
+class SharedBatch:
+    """A batch whose distinct histories are stored once (``history_reference: own`` only).
+
+    - hist: (U, T, 2) the distinct target and neighbour histories, each relative to its car
+    - target_slot: (B,) int64 row of each target's history in ``hist``
+    - nbr_slot: (E,) int64 row of each neighbour's history in ``hist``
+    - nbr_query: (E,) int64 its target in the batch; nbr_cell: (E,) int64 its cell
+      ``lane * cells + cell``
+    - fut, fut_mask, lat, lon: as in :class:`PredictorBatch`
+    """
+
+    hist: torch.Tensor
+    target_slot: torch.Tensor
+    nbr_slot: torch.Tensor
+    nbr_query: torch.Tensor
+    nbr_cell: torch.Tensor
+    fut: torch.Tensor
+    fut_mask: torch.Tensor
+    lat: torch.Tensor
+    lon: torch.Tensor
+
+    def to(self, device: torch.device | str) -> SharedBatch:
+        return SharedBatch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+
+    def __len__(self) -> int:
+        return self.target_slot.shape[0]
+
+    def expand(self, grid_size: int) -> PredictorBatch:
+        """The same samples as a :class:`PredictorBatch` (``grid_size`` = G cells)."""
+        return PredictorBatch(
+            hist=self.hist[self.target_slot],
+            nbrs=self.hist[self.nbr_slot],
+            nbr_index=self.nbr_query * grid_size + self.nbr_cell,
+            fut=self.fut,
+            fut_mask=self.fut_mask,
+            lat=self.lat,
+            lon=self.lon,
+        )
 
 
 @dataclass
@@ -347,13 +388,9 @@ class SampleSet:
     def __len__(self) -> int:
         return len(self.target_row)
 
-    def collate(self, ids: list[int] | np.ndarray) -> PredictorBatch:
-        """The batch of samples ``ids``; usable as a DataLoader ``collate_fn`` over indices."""
-        ids = np.asarray(ids, dtype=np.int64)
-        s = self.sampling
-        idx = self.index
-        rows = self.target_row[ids]
-        ref = idx.pos[rows]
+    def _edges(self, ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For the neighbours of samples ``ids (B,)``: their sample's place in ``ids`` and their
+        position in ``nbr_row`` / ``nbr_cell``, two ``(E,)`` arrays."""
         starts, ends = self.nbr_ptr[ids], self.nbr_ptr[ids + 1]
         counts = ends - starts
         which = np.repeat(np.arange(len(ids)), counts)
@@ -362,18 +399,63 @@ class SampleSet:
             + np.arange(counts.sum())
             - np.repeat(np.cumsum(counts) - counts, counts)
         )
-        nbr_rows = self.nbr_row[edge]
-        nbr_ref = idx.pos[nbr_rows] if s.history_reference == "own" else ref[which]
+        return which, edge
+
+    def _futures(self, ids: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Futures ``(B, F, 2)`` relative to the target's current position and their mask."""
+        s, idx = self.sampling, self.index
+        rows = self.target_row[ids]
+        ref = idx.pos[rows]
         fut_mask = np.arange(1, s.future_len + 1)[None, :] <= self.fut_len[ids][:, None]
         fut_idx = np.where(fut_mask, rows[:, None] + s.future_offsets()[None, :], rows[:, None])
         fut = np.where(fut_mask[..., None], idx.pos[fut_idx] - ref[:, None, :], 0.0)
+        return torch.from_numpy(fut.astype(np.float32)), torch.from_numpy(fut_mask)
+
+    def collate(self, ids: list[int] | np.ndarray) -> PredictorBatch:
+        """The batch of samples ``ids``; usable as a DataLoader ``collate_fn`` over indices."""
+        ids = np.asarray(ids, dtype=np.int64)
+        s = self.sampling
+        idx = self.index
+        rows = self.target_row[ids]
+        ref = idx.pos[rows]
+        which, edge = self._edges(ids)
+        nbr_rows = self.nbr_row[edge]
+        nbr_ref = idx.pos[nbr_rows] if s.history_reference == "own" else ref[which]
+        fut, fut_mask = self._futures(ids)
         grid = s.grid_lanes * s.grid_cells
         return PredictorBatch(
             hist=idx.histories(rows, ref, s),
             nbrs=idx.histories(nbr_rows, nbr_ref, s),
             nbr_index=torch.from_numpy(which * grid + self.nbr_cell[edge]),
-            fut=torch.from_numpy(fut.astype(np.float32)),
-            fut_mask=torch.from_numpy(fut_mask),
+            fut=fut,
+            fut_mask=fut_mask,
+            lat=torch.from_numpy(self.lat[ids]),
+            lon=torch.from_numpy(self.lon[ids]),
+        )
+
+    def collate_shared(self, ids: list[int] | np.ndarray) -> SharedBatch:
+        """The batch of samples ``ids`` with each distinct history once (``own`` reference).
+
+        The same samples as :meth:`collate` (``SharedBatch.expand`` gives that batch exactly);
+        a car that is a target and a neighbour, or the neighbour of several targets, has one
+        history, which the network encodes once.
+        """
+        if self.sampling.history_reference != "own":
+            raise ValueError("shared histories need history_reference='own'")
+        ids = np.asarray(ids, dtype=np.int64)
+        idx = self.index
+        rows = self.target_row[ids]
+        which, edge = self._edges(ids)
+        unique, inverse = np.unique(np.concatenate([rows, self.nbr_row[edge]]), return_inverse=True)
+        fut, fut_mask = self._futures(ids)
+        return SharedBatch(
+            hist=idx.histories(unique, idx.pos[unique], self.sampling),
+            target_slot=torch.from_numpy(inverse[: len(ids)]),
+            nbr_slot=torch.from_numpy(inverse[len(ids) :]),
+            nbr_query=torch.from_numpy(which),
+            nbr_cell=torch.from_numpy(self.nbr_cell[edge]),
+            fut=fut,
+            fut_mask=fut_mask,
             lat=torch.from_numpy(self.lat[ids]),
             lon=torch.from_numpy(self.lon[ids]),
         )
