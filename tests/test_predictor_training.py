@@ -3,27 +3,32 @@
 import json
 import pickle
 import shutil
-from dataclasses import replace
+from dataclasses import asdict, replace
+from pathlib import Path
 
 import lightning.pytorch as pl
 import numpy as np
 import pytest
 import torch
+from hydra.utils import instantiate
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tiny_world import make_tiny_world, tiny_config
 
+from unpred.predictor.accuracy import bivariate_nll, masked_mean, softmax_bce
 from unpred.predictor.checkpoint import load_predictor
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
-from unpred.predictor.lit import LitPredictor
-from unpred.predictor.samples import SamplingConfig
+from unpred.predictor.lit import LitPredictor, TrainingConfig
+from unpred.predictor.samples import SamplingConfig, SharedBatch
 from unpred.predictor.training import (
     MARKER,
     STAGE_DIR,
+    CallbacksConfig,
     PredictorSetup,
     predictor_fingerprint,
     train_or_load_predictor,
 )
 from unpred.utils.errors import ConfigError
+from unpred.utils.options import build
 
 
 @pytest.fixture(scope="module")
@@ -194,3 +199,155 @@ def test_resume_continues_from_the_last_epoch(trained, world, tmp_path, monkeypa
     cfg = tiny_config(resume="last", **{"training.train_epochs": 2})
     path = train_or_load_predictor(cfg, world.tracks, tmp_path)
     assert epochs == [2] and path.is_file()
+
+
+def test_best_checkpoint_is_an_nll_epoch(trained):
+    # tiny_config: one MSE epoch (0), then one NLL epoch (1).
+    _, path = trained
+    assert torch.load(path, map_location="cpu", weights_only=True)["epoch"] == 1
+
+
+class _ScriptedNll(pl.LightningModule):
+    """Logs a fixed val/nll per epoch, lowest in the first (an MSE epoch in the stage)."""
+
+    NLL = (1.0, 3.0, 2.0, 4.0)
+
+    def __init__(self):
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.zeros(1))
+
+    def training_step(self, batch, batch_idx):
+        return (self.weight - batch[0]).pow(2).sum()
+
+    def validation_step(self, batch, batch_idx):
+        self.log("val/nll", self.NLL[self.current_epoch])
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+@pytest.mark.parametrize(
+    ("monitor", "first", "best_epoch"),
+    [("val/nll", 0, 0), ("val/nll", 1, 2), ("val/nll", 3, 3), (None, 1, 3)],
+)
+def test_phase_checkpoint_picks_the_best_from_its_first_epoch(tmp_path, monitor, first, best_epoch):
+    data = torch.utils.data.DataLoader(torch.ones(2, 1), batch_size=1)
+    config = build(CallbacksConfig, {"model_checkpoint": {"monitor": monitor}}, "callbacks")
+    checkpoint = instantiate(asdict(config.model_checkpoint), dirpath=str(tmp_path))
+    checkpoint.monitor_from_epoch = first
+    trainer = pl.Trainer(
+        max_epochs=len(_ScriptedNll.NLL),
+        callbacks=[checkpoint],
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+    )
+    trainer.fit(_ScriptedNll(), data, data)
+    assert Path(checkpoint.best_model_path) == tmp_path / "best.ckpt"
+    assert torch.load(checkpoint.best_model_path, weights_only=True)["epoch"] == best_epoch
+
+
+def test_reference_bce_is_the_manoeuvre_loss_when_asked(world):
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=10))
+    dm.setup()
+    batch = dm.sets["train"].collate(np.arange(64))
+    losses = {}
+    for name in ("cross_entropy", "reference_bce"):
+        torch.manual_seed(0)
+        lit = LitPredictor(training={"pretrain_epochs": 0, "maneuver_loss": name})
+        losses[name], parts = lit.training_loss(batch)
+    lat, lon = lit._one_hot(batch)
+    pred, lat_logits, lon_logits = lit.model(batch.hist, batch.nbrs, batch.nbr_index, lat, lon)
+    nll = masked_mean(bivariate_nll(pred, batch.fut), batch.fut_mask)
+    bce = softmax_bce(lat_logits, batch.lat) + softmax_bce(lon_logits, batch.lon)
+    torch.testing.assert_close(losses["reference_bce"], nll + bce)
+    torch.testing.assert_close(parts["maneuver_loss"], bce)
+    assert losses["cross_entropy"] > losses["reference_bce"]
+
+
+@pytest.mark.parametrize(
+    ("values", "message"),
+    [
+        ({"pretrain_epochs": 0, "train_epochs": 0}, "at least one"),
+        ({"maneuver_loss": "bce"}, "maneuver_loss='bce'"),
+        ({"checkpoint_monitor_from_epoch": -1}, "checkpoint_monitor_from_epoch=-1"),
+    ],
+)
+def test_bad_training_config_is_a_config_error(values, message):
+    with pytest.raises(ConfigError, match=message):
+        build(TrainingConfig, values, "predictor.training")
+
+
+def test_checkpoint_epoch_defaults_to_the_first_nll_epoch():
+    assert TrainingConfig(pretrain_epochs=4).first_checkpoint_epoch == 4
+    assert (
+        TrainingConfig(pretrain_epochs=4, checkpoint_monitor_from_epoch=0).first_checkpoint_epoch
+        == 0
+    )
+
+
+@pytest.mark.parametrize("pretraining", [True, False])
+def test_shared_batch_has_the_plain_batchs_loss_and_gradients(world, pretraining):
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=5))
+    dm.setup()
+    samples = dm.sets["train"]
+    # Two frames' samples, as frame batching groups them: most neighbours are shared.
+    frames = dm.index.frame[samples.target_row]
+    ids = np.flatnonzero(np.isin(frames, np.unique(frames)[[20, 21]]))
+    shared = samples.collate_shared(ids)
+    plain = samples.collate(ids)
+    assert shared.hist.shape[0] < plain.hist.shape[0] + plain.nbrs.shape[0]
+    torch.manual_seed(0)
+    lit = LitPredictor(training={"pretrain_epochs": 1 if pretraining else 0}).double()
+    torch.nn.init.normal_(lit.model.op.weight, std=0.05)  # means that depend on the inputs
+    results = []
+    for batch in (plain, shared):
+        batch = replace(batch, hist=batch.hist.double(), fut=batch.fut.double())
+        if hasattr(batch, "nbrs"):
+            batch = replace(batch, nbrs=batch.nbrs.double())
+        lit.zero_grad()
+        loss, _ = lit.training_loss(batch)
+        loss.backward()
+        grads = [
+            torch.zeros_like(p) if p.grad is None else p.grad.clone() for p in lit.parameters()
+        ]
+        results.append((loss.detach(), grads))
+    (loss_plain, grads_plain), (loss_shared, grads_shared) = results
+    torch.testing.assert_close(loss_shared, loss_plain, rtol=1e-12, atol=0.0)
+    for g_shared, g_plain in zip(grads_shared, grads_plain, strict=True):
+        torch.testing.assert_close(g_shared, g_plain, rtol=1e-9, atol=1e-12)
+    assert sum(g.abs().sum() for g in grads_plain) > 0
+
+
+def test_shared_batch_expands_to_the_plain_batch(world):
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=5))
+    dm.setup()
+    ids = np.arange(0, 200, 3)
+    plain, shared = dm.sets["val"].collate(ids), dm.sets["val"].collate_shared(ids)
+    for name, value in asdict(shared.expand(39)).items():
+        assert torch.equal(value, getattr(plain, name)), name
+
+
+def test_frame_batches_keep_frames_together_and_reshuffle_each_epoch(world):
+    data = DataConfig(stride_frames=5, batch_size=32, batching="frame")
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), data, seed=4)
+    dm.setup()
+    loader = dm.train_dataloader()
+    samples = dm.sets["train"]
+    key = dm.index.frame[samples.target_row]
+    orders = []
+    for epoch in (0, 1, 0):
+        loader.sampler.set_epoch(epoch)
+        order = np.fromiter(iter(loader.sampler), dtype=np.int64)
+        assert np.array_equal(np.sort(order), np.arange(len(samples)))
+        # Each frame's samples are one run of the order.
+        assert (np.diff(key[order]) != 0).sum() == len(np.unique(key)) - 1
+        orders.append(order)
+    assert not np.array_equal(orders[0], orders[1]) and np.array_equal(orders[0], orders[2])
+    batch = next(iter(loader))
+    assert isinstance(batch, SharedBatch) and len(batch) == 32
+    with pytest.raises(ConfigError, match="history_reference='own'"):
+        PredictorDataModule(world.tracks, SamplingConfig(history_reference="target"), data)
+    with pytest.raises(ConfigError, match="batching='frames'"):
+        build(DataConfig, {"batching": "frames"}, "predictor.data")

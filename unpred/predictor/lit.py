@@ -1,8 +1,9 @@
 """LightningModule around :class:`CSLSTM`: the two-phase training, metrics and figures.
 
 Phase 1 (``pretrain_epochs``): mean squared distance of the means of the true manoeuvre's
-prediction. Phase 2 (``train_epochs``): its bivariate-normal NLL plus the cross-entropy of the
-two manoeuvre heads (NLL alone for the manoeuvre-free variant). Validation and test score the
+prediction. Phase 2 (``train_epochs``): its bivariate-normal NLL plus the loss of the two
+manoeuvre heads (``maneuver_loss``: cross-entropy, or the reference's BCE of the softmax; NLL
+alone for the manoeuvre-free variant). Validation and test score the
 full mixture: RMSE of the most probable class's mean and the mixture NLL, beside constant
 velocity on the same samples (``unpred.predictor.accuracy``).
 
@@ -31,9 +32,10 @@ from unpred.predictor.accuracy import (
     masked_mse,
     mixture_nll,
     most_probable,
+    softmax_bce,
 )
 from unpred.predictor.cslstm import CSLSTM, CSLSTMConfig
-from unpred.predictor.samples import PredictorBatch, SamplingConfig
+from unpred.predictor.samples import PredictorBatch, SamplingConfig, SharedBatch
 from unpred.utils.errors import ConfigError
 from unpred.utils.options import build
 
@@ -45,28 +47,60 @@ log = logging.getLogger(__name__)
 FIGURE_SAMPLES = 6
 
 
+MANEUVER_LOSSES = ("cross_entropy", "reference_bce")
+
+
 @dataclass(frozen=True)
 class TrainingConfig:
-    """The two-phase training (``predictor.training``)."""
+    """The two-phase training (``predictor.training``).
+
+    - ``maneuver_loss``: the loss of the two manoeuvre heads in phase 2, ``cross_entropy``
+      (default: ``-log p`` of the true class) or ``reference_bce`` (the reference code's
+      ``BCELoss`` of the softmax against the one-hot label, averaged over the classes too,
+      :func:`~unpred.predictor.accuracy.softmax_bce`; about a half to a third of the weight).
+    - ``checkpoint_monitor_from_epoch``: the first epoch the best checkpoint may come from
+      (``callbacks.model_checkpoint``, by ``val/nll``). ``None`` (default): the first NLL
+      epoch, ``pretrain_epochs``, since the sigmas of an MSE epoch are untrained and its NLL
+      says nothing; ``0``: every epoch (the former behaviour). No eligible epoch (e.g.
+      ``train_epochs: 0``): the stage uses the last checkpoint.
+    """
 
     pretrain_epochs: int = 5  # MSE on the means
-    train_epochs: int = 3  # NLL + manoeuvre cross-entropy
+    train_epochs: int = 3  # NLL + manoeuvre loss
     lr: float = 1.0e-3  # Adam
     grad_clip: float = 10.0  # gradient-norm clip
     seed: int = 0  # Lightning's seed_everything before training; also draws the samples
+    maneuver_loss: str = "cross_entropy"  # or "reference_bce" (the reference code's)
+    checkpoint_monitor_from_epoch: int | None = None  # None: the first NLL epoch; 0: any
 
     def __post_init__(self) -> None:
-        if self.pretrain_epochs < 0 or self.train_epochs < 0:
+        if self.pretrain_epochs < 0 or self.train_epochs < 0 or self.epochs < 1:
             raise ConfigError(
-                "predictor.training: epochs must be >= 0, got "
+                "predictor.training: epochs must be >= 0 and at least one in all, got "
                 f"pretrain_epochs={self.pretrain_epochs}, train_epochs={self.train_epochs}"
             )
         if not self.lr > 0:
             raise ConfigError(f"predictor.training.lr must be > 0, got {self.lr}")
+        if self.maneuver_loss not in MANEUVER_LOSSES:
+            raise ConfigError(
+                f"predictor.training.maneuver_loss={self.maneuver_loss!r}; "
+                f"expected one of {MANEUVER_LOSSES}"
+            )
+        start = self.checkpoint_monitor_from_epoch
+        if start is not None and start < 0:
+            raise ConfigError(
+                f"predictor.training.checkpoint_monitor_from_epoch={start}: must be >= 0 or null"
+            )
 
     @property
     def epochs(self) -> int:
         return self.pretrain_epochs + self.train_epochs
+
+    @property
+    def first_checkpoint_epoch(self) -> int:
+        """The first epoch the best checkpoint may come from."""
+        start = self.checkpoint_monitor_from_epoch
+        return self.pretrain_epochs if start is None else start
 
 
 class LitPredictor(pl.LightningModule):
@@ -106,11 +140,13 @@ class LitPredictor(pl.LightningModule):
         return self.current_epoch < self.training_config.pretrain_epochs
 
     def transfer_batch_to_device(
-        self, batch: PredictorBatch, device: torch.device, dataloader_idx: int
-    ) -> PredictorBatch:
+        self, batch: PredictorBatch | SharedBatch, device: torch.device, dataloader_idx: int
+    ) -> PredictorBatch | SharedBatch:
         return batch.to(device)
 
-    def _one_hot(self, batch: PredictorBatch) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+    def _one_hot(
+        self, batch: PredictorBatch | SharedBatch
+    ) -> tuple[torch.Tensor | None, torch.Tensor | None]:
         c = self.model_config
         if not c.use_maneuvers:
             return None, None
@@ -118,10 +154,26 @@ class LitPredictor(pl.LightningModule):
         lon = nnf.one_hot(batch.lon, c.num_lon).to(batch.hist)
         return lat, lon
 
-    def training_loss(self, batch: PredictorBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """The loss of the current phase and its parts."""
+    def training_loss(
+        self, batch: PredictorBatch | SharedBatch
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The loss of the current phase and its parts; a :class:`SharedBatch` (frame-grouped
+        batches) encodes each distinct history once, with the same loss and gradients."""
         lat, lon = self._one_hot(batch)
-        pred, lat_logits, lon_logits = self.model(batch.hist, batch.nbrs, batch.nbr_index, lat, lon)
+        if isinstance(batch, SharedBatch):
+            pred, lat_logits, lon_logits = self.model.forward_shared(
+                batch.hist,
+                batch.target_slot,
+                batch.nbr_slot,
+                batch.nbr_query,
+                batch.nbr_cell,
+                lat,
+                lon,
+            )
+        else:
+            pred, lat_logits, lon_logits = self.model(
+                batch.hist, batch.nbrs, batch.nbr_index, lat, lon
+            )
         mask = batch.fut_mask
         if self.pretraining:
             mse = masked_mse(pred[..., :2], batch.fut, mask)
@@ -130,13 +182,18 @@ class LitPredictor(pl.LightningModule):
         parts = {"nll": nll}
         loss = nll
         if self.model_config.use_maneuvers:
-            ce = nnf.cross_entropy(lat_logits, batch.lat) + nnf.cross_entropy(lon_logits, batch.lon)
-            parts["maneuver_ce"] = ce
+            if self.training_config.maneuver_loss == "reference_bce":
+                ce = softmax_bce(lat_logits, batch.lat) + softmax_bce(lon_logits, batch.lon)
+            else:
+                ce = nnf.cross_entropy(lat_logits, batch.lat) + nnf.cross_entropy(
+                    lon_logits, batch.lon
+                )
+            parts["maneuver_loss"] = ce
             loss = loss + ce
         return loss, parts
 
     # --- Lightning hooks ------------------------------------------------------------------
-    def training_step(self, batch: PredictorBatch, batch_idx: int) -> torch.Tensor:
+    def training_step(self, batch: PredictorBatch | SharedBatch, batch_idx: int) -> torch.Tensor:
         loss, parts = self.training_loss(batch)
         n = len(batch)
         self.log("train/loss", loss, prog_bar=True, batch_size=n)
