@@ -2,9 +2,10 @@
 
 Both maximise the same 7-feature reward (docs/method/features.md) on the same scenes in the same
 process, with the same gradient (torch autograd of ``LinearReward.total``), the same start (constant
-initial speed, zero turn rate), the same L-BFGS memory and the same stopping rule
-|dR/du|_inf / max(1, |R|) <= 1e-6 (scipy stops through its callback). The batched planner runs
-on ``--device``; the reference always runs on the CPU.
+initial speed, zero turn rate), the same L-BFGS memory and the planner's stopping rule
+(``--grad-test``, ``--grad-tol``; by default |dR/du|_inf <= 1e-6 sum_j |theta_j|, scipy stops
+through its callback). The batched planner runs on ``--device``; the reference always runs on
+the CPU.
 
 Scenes are built here: N random highway lane changes of K = 70 steps (ego speed 8-28 m/s, left
 or right, four neighbours that come and go, some of them weaving with a high z), with a
@@ -12,6 +13,7 @@ quintic lateral move for the human trajectory. The normaliser is fitted on the h
 trajectories, as IRL would.
 
     .venv/bin/python benchmarks/bench_planner.py [--n 200] [--device cpu] [--json out.json]
+        [--grad-test weights|relative] [--grad-tol 1e-6]
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormalis
 from unpred.reward.linear import LinearReward
 
 M = 4
-GRAD_TOL = 1e-6
 REFERENCE_MAX_ITER = 1000  # more than the planner's L-BFGS budget, so scipy is not cut short
 THETA = (1.0, 2.0, 5.0, 1.5, 1.0, 1.0, 0.5)  # a plausible positive weighting of the 7 features
 
@@ -136,13 +137,14 @@ def fitted_reward(scene: ScenarioBatch) -> LinearReward:
     return LinearReward(theta, FEATURE_NAMES, config, FeatureNormaliser.fit(raw))
 
 
-def _scipy_problem(sub: ScenarioBatch, reward: LinearReward):
-    """(fun, stop) for scipy: -R and -dR/du of one scenario, and the relative-gradient stop.
+def _scipy_problem(sub: ScenarioBatch, reward: LinearReward, config: PlannerConfig):
+    """(fun, stop) for scipy: -R and -dR/du of one scenario, and the planner's gradient stop.
 
     The objective is the planner's own (``ScenarioObjective``), so only the batching differs.
     """
     objective = ScenarioObjective(sub, reward)
     row = torch.zeros(1, dtype=torch.int64)
+    scale = objective.grad_scale(row, config.grad_test)
     last: dict[str, np.ndarray | float] = {}
 
     def evaluate(u: np.ndarray) -> None:
@@ -156,30 +158,36 @@ def _scipy_problem(sub: ScenarioBatch, reward: LinearReward):
         return -last["f"], -last["g"]
 
     def stop(intermediate_result: scipy.optimize.OptimizeResult) -> None:
-        # same relative test as the batched planner, on the gradient at the accepted point
+        # same test as the batched planner, on the gradient at the accepted point
         if not np.array_equal(intermediate_result.x, last["x"]):
             evaluate(intermediate_result.x)
-        if np.abs(last["g"]).max() / max(1.0, abs(last["f"])) <= GRAD_TOL:
+        if tested(last["f"], last["g"]) <= config.grad_tol:
             raise StopIteration
 
-    return fun, stop
+    def tested(f: float, g: np.ndarray) -> float:
+        size = max(1.0, abs(f)) if scale is None else float(scale[0])
+        return float(np.abs(g).max()) / size
+
+    return fun, stop, tested
 
 
-def scipy_plan(scene: ScenarioBatch, reward: LinearReward, max_iter: int, history: int):
-    """Per-scenario L-BFGS-B; returns actions (N, K, 2), reward (N,), rel. gradient (N,), nit."""
+def scipy_plan(scene: ScenarioBatch, reward: LinearReward, max_iter: int, config: PlannerConfig):
+    """Per-scenario L-BFGS-B; returns actions (N, K, 2), reward (N,), the planner's tested
+    gradient ratio (N,) and iterations (N,)."""
     k = scene.horizon
     u0 = start_actions(scene, "initial_speed").reshape(len(scene), -1).numpy()
     out_u, out_f, out_rel, out_nit = [], [], [], []
-    options = {"maxcor": history, "maxiter": max_iter, "gtol": 0.0, "ftol": 0.0, "maxls": 25}
+    options = {"maxcor": config.history, "maxiter": max_iter, "gtol": 0.0, "ftol": 0.0}
+    options["maxls"] = config.max_line_search
     for i in range(len(scene)):
-        fun, stop = _scipy_problem(scene.select([i]), reward)
+        fun, stop, tested = _scipy_problem(scene.select([i]), reward, config)
         res = scipy.optimize.minimize(
             fun, u0[i], jac=True, method="L-BFGS-B", callback=stop, options=options
         )
         f, g = fun(res.x)
         out_u.append(res.x)
         out_f.append(-f)
-        out_rel.append(np.abs(g).max() / max(1.0, abs(f)))
+        out_rel.append(tested(f, g))
         out_nit.append(res.nit)
     actions = torch.from_numpy(np.stack(out_u)).view(len(scene), k, 2)
     f64 = torch.float64
@@ -204,6 +212,12 @@ def main() -> None:
         default=0,
         help="run scipy on the first this many scenarios only (0 = all); its time is scaled to --n",
     )
+    parser.add_argument(
+        "--grad-test", default=PlannerConfig.grad_test, help="planner.grad_test of both"
+    )
+    parser.add_argument(
+        "--grad-tol", type=float, default=PlannerConfig.grad_tol, help="planner.grad_tol of both"
+    )
     parser.add_argument("--json", default=None, help="write the numbers to this path")
     parser.add_argument("--dump", default=None, help="torch.save per-scenario results here")
     args = parser.parse_args()
@@ -212,7 +226,7 @@ def main() -> None:
 
     scene = realistic_scenes(args.n, args.k, args.seed)
     reward = fitted_reward(scene)
-    config = PlannerConfig(grad_tol=GRAD_TOL)
+    config = PlannerConfig(grad_tol=args.grad_tol, grad_test=args.grad_test)
     device = torch.device(args.device)
 
     dev_scene = scene.to(device)
@@ -232,7 +246,7 @@ def main() -> None:
     n_ref = args.reference_n or args.n
     start, cpu_start = time.perf_counter(), time.process_time()
     ref_u, ref_f, ref_rel, ref_nit = scipy_plan(
-        scene.select(slice(0, n_ref)), reward, REFERENCE_MAX_ITER, config.history
+        scene.select(slice(0, n_ref)), reward, REFERENCE_MAX_ITER, config
     )
     reference_s = (time.perf_counter() - start) * args.n / n_ref
     reference_cpu_s = (time.process_time() - cpu_start) * args.n / n_ref
@@ -259,8 +273,11 @@ def main() -> None:
         "planner_speedup_cpu_time": reference_cpu_s / batched_cpu_s,
         "planner_not_converged": int((~result.converged).sum()),
         "planner_polished": int(result.polished.sum()),
-        "reference_not_converged": int((ref_rel > GRAD_TOL).sum()),
+        "reference_not_converged": int((ref_rel > config.grad_tol).sum()),
+        "grad_test": config.grad_test,
+        "grad_tol": config.grad_tol,
         "max_relative_grad": float(result.relative_grad.max()),
+        "max_scaled_grad": float(result.scaled_grad.max()),
         "iterations_median": float(result.iterations.double().median()),
         "iterations_max": int(result.iterations.max()),
         "reference_iterations_median": float(ref_nit.double().median()),

@@ -189,3 +189,26 @@ def test_newton_solves_quadratics_in_one_step_and_rosenbrock():
     ros = newton_maximise(rosenbrock, x0, max_iter=200)
     assert ros.converged.all(), ros.message
     assert torch.allclose(ros.x, torch.ones_like(x0), atol=1e-6)
+
+
+@pytest.mark.parametrize("optimiser", [lbfgs_maximise, newton_maximise])
+def test_a_gradient_scale_makes_the_stop_independent_of_a_constant(optimiser):
+    f, a, b, x_star = concave_quadratics(n=3)
+    scale = torch.full((3,), 2.0, dtype=F64)
+
+    def lifted(x, rows=None):
+        return f(x, rows) + 1e8
+
+    plain = optimiser(f, torch.zeros_like(b), grad_tol=1e-8, grad_scale=scale)
+    lift = optimiser(lifted, torch.zeros_like(b), grad_tol=1e-8, grad_scale=scale)
+    assert plain.converged.all() and lift.converged.all()
+    assert torch.allclose(lift.scaled_grad, lift.grad_norm / 2.0)
+    assert (lift.grad_norm <= 2e-8).all()
+    assert torch.allclose(lift.x, plain.x, atol=1e-7)
+    relative = optimiser(lifted, torch.zeros_like(b), grad_tol=1e-8)
+    assert torch.equal(relative.scaled_grad, relative.relative_grad)
+    if optimiser is lbfgs_maximise:  # (Newton solves a quadratic exactly in one step)
+        # the relative test accepts a gradient 1e8 / 2 times larger here
+        assert (relative.grad_norm > 1e-3).any()
+    with pytest.raises(ConfigError, match="grad_scale"):
+        optimiser(f, torch.zeros_like(b), grad_scale=-scale)

@@ -1,5 +1,7 @@
 """The planner on hand-built lane changes with the real 7-feature reward."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.optimize
@@ -109,7 +111,8 @@ def test_newton_finds_the_same_plans(scene, reward, planned):
 
 def test_chunks_and_extra_starts(scene, reward, planned):
     chunked = plan(scene, reward, PlannerConfig(chunk_size=3))
-    assert torch.allclose(chunked.actions, planned.actions, rtol=1e-10, atol=1e-10)
+    # batches of other sizes round differently (1e-12), which the iterations amplify
+    assert torch.allclose(chunked.actions, planned.actions, rtol=1e-8, atol=1e-8)
     assert torch.equal(chunked.iterations, planned.iterations)
     starts = ("initial_speed", "target_lane_speed")
     multi = plan(scene, reward, PlannerConfig(starts=starts))
@@ -173,8 +176,6 @@ def test_config_file_gives_the_defaults():
 
 
 def test_per_scenario_weights_plan_like_separate_rewards(scene, reward, planned):
-    from dataclasses import replace
-
     other = replace(reward, theta=torch.tensor((2.0, 1.0, 3.0, 0.5, 2.0, 0.0, 1.0)))
     alone = plan(scene, other, PlannerConfig())
     stacked = type(scene).concat([scene, scene])
@@ -186,3 +187,28 @@ def test_per_scenario_weights_plan_like_separate_rewards(scene, reward, planned)
     assert not torch.allclose(alone.actions, planned.actions, atol=1e-3)
     with pytest.raises(ConfigError, match="per-scenario theta"):
         plan(scene, reward, PlannerConfig(), theta=reward.theta.expand(3, 7))
+
+
+def shifted(reward, shift):
+    """``reward`` with every normalised feature raised by ``shift``: R + shift K sum(theta)."""
+    norm = reward.normaliser
+    span = norm.high - norm.low
+    low, high = norm.low - shift * span, norm.high - shift * span
+    return replace(reward, normaliser=FeatureNormaliser(low=low, high=high))
+
+
+def test_a_constant_offset_or_scale_of_the_reward_leaves_the_plans(scene, reward, planned):
+    offset = shifted(reward, 100.0)  # adds 36,000 to rewards of about 270
+    moved = plan(scene, offset, PlannerConfig())
+    assert torch.allclose(
+        moved.reward - planned.reward, torch.tensor(36_000.0, dtype=torch.float64)
+    )
+    assert moved.converged.all()
+    assert (moved.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-6
+    scaled = plan(scene, replace(reward, theta=50.0 * reward.theta), PlannerConfig())
+    assert (scaled.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-6
+    # the relative test measures the gradient against |R|, so the offset loosens it 130-fold
+    old = PlannerConfig(grad_test="relative")
+    before, after = plan(scene, reward, old), plan(scene, offset, old)
+    assert after.converged.all() and (after.iterations < before.iterations).any()
+    assert (after.states - before.states)[..., :2].norm(dim=-1).max() > 1e-4

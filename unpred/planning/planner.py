@@ -49,6 +49,7 @@ from unpred.utils.errors import ConfigError
 log = logging.getLogger(__name__)
 
 METHODS = ("lbfgs", "newton")
+GRAD_TESTS = ("weights", "relative")
 TARGET_SLOTS = tuple(i for i, name in enumerate(NEIGHBOUR_SLOTS) if name.startswith("target"))
 
 
@@ -87,7 +88,12 @@ class PlannerConfig:
       conditioned (the turn rates act on positions through a double sum) that L-BFGS, like
       scipy's L-BFGS-B, crawls for thousands of iterations where Newton needs tens.
     - history: L-BFGS (s, y) pairs per scenario
-    - grad_tol: stop a scenario at |dR/du|_inf / max(1, |R|) <= grad_tol
+    - grad_tol: stop a scenario once |dR/du|_inf <= grad_tol * scale, the scale set by grad_test
+    - grad_test: "weights" (default): scale = sum_j |theta_j|, how much one step's reward varies
+      over the training range of the features (min-max normalised, each spans [0, 1] there).
+      It leaves out the normaliser's constant offset, which makes up most of |R| (about 650
+      of the 7-feature reward), and scales with theta as R does, so the plans do not depend
+      on either. "relative": scale = max(1, |R|), the former test, which an offset loosens.
     - line_search: "strong_wolfe" (default) or "armijo" (L-BFGS only)
     - max_line_search: objective evaluations per line search
     - starts: names from ``STARTS``, optimised together; the best reward is kept
@@ -99,6 +105,7 @@ class PlannerConfig:
     polish_iter: int = 50
     history: int = 10
     grad_tol: float = 1e-6
+    grad_test: str = "weights"
     line_search: str = "strong_wolfe"
     max_line_search: int = 25
     starts: tuple[str, ...] = ("initial_speed",)
@@ -108,6 +115,10 @@ class PlannerConfig:
         object.__setattr__(self, "starts", tuple(self.starts))
         if self.method not in METHODS:
             raise ConfigError(f"planner.method must be one of {METHODS}, got {self.method!r}")
+        if self.grad_test not in GRAD_TESTS:
+            raise ConfigError(
+                f"planner.grad_test must be one of {GRAD_TESTS}, got {self.grad_test!r}"
+            )
         if self.line_search not in LINE_SEARCHES:
             raise ConfigError(
                 f"planner.line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}"
@@ -133,7 +144,8 @@ class PlanResult:
     - reward: (N,) R(u*)
     - iterations, evaluations: (N,) int64 of the kept start
     - grad_norm: (N,) |dR/du|_inf at u*; relative_grad: grad_norm / max(1, |reward|)
-    - converged: (N,) bool, relative_grad <= grad_tol
+    - scaled_grad: (N,) grad_norm / the scale of ``grad_test`` (relative_grad for "relative")
+    - converged: (N,) bool, scaled_grad <= grad_tol
     - status: (N,) int64 ``unpred.planning.optimisers.Status`` codes
     - polished: (N,) bool, finished by Newton after L-BFGS (iterations count both)
     - start: (N,) int64 index into ``starts`` of the kept start
@@ -146,6 +158,7 @@ class PlanResult:
     evaluations: Tensor
     grad_norm: Tensor
     relative_grad: Tensor
+    scaled_grad: Tensor
     converged: Tensor
     status: Tensor
     polished: Tensor
@@ -212,6 +225,20 @@ class ScenarioObjective:
         # (benchmarks/bench_two_stage.py counts them).
         return (summed * self.theta[scenarios]).sum(dim=-1)
 
+    def weight_scale(self, rows: Tensor) -> Tensor:
+        """(n,) sum_j |theta_j| of the rows' scenarios (1 where theta is 0), rows (n,) int64.
+
+        Each normalised feature spans [0, 1] over the training steps, so this is how much one
+        step's reward varies there: the scale of the "weights" gradient test.
+        """
+        theta = self.theta if self.theta.dim() == 1 else self.theta[rows % self.n]
+        scale = theta.abs().sum(dim=-1).expand(rows.shape)
+        return torch.where(scale > 0, scale, torch.ones_like(scale))
+
+    def grad_scale(self, rows: Tensor, grad_test: str) -> Tensor | None:
+        """The optimisers' ``grad_scale`` (n,) of ``grad_test`` for ``rows``; None = relative."""
+        return self.weight_scale(rows) if grad_test == "weights" else None
+
 
 def _optimise(
     scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig, theta: Tensor | None
@@ -220,6 +247,7 @@ def _optimise(
     n, k = scene.num_scenarios, scene.horizon
     u0 = torch.cat([start_actions(scene, s) for s in config.starts]).reshape(-1, 2 * k)
     objective = ScenarioObjective(scene, reward, theta)
+    grad_scale = objective.grad_scale(torch.arange(len(u0), device=u0.device), config.grad_test)
     if config.method == "lbfgs":
         out = lbfgs_maximise(
             objective,
@@ -230,8 +258,9 @@ def _optimise(
             line_search=config.line_search,
             max_line_search=config.max_line_search,
             row_indexed=True,
+            grad_scale=grad_scale,
         )
-        polished = _polish(objective, out, config)
+        polished = _polish(objective, out, config, grad_scale)
     else:
         out = newton_maximise(
             objective,
@@ -240,6 +269,7 @@ def _optimise(
             grad_tol=config.grad_tol,
             max_line_search=config.max_line_search,
             row_indexed=True,
+            grad_scale=grad_scale,
         )
         polished = torch.zeros_like(out.converged)
     best = _best_start(out, n, len(config.starts))
@@ -255,6 +285,7 @@ def _optimise(
         evaluations=out.evaluations[pick],
         grad_norm=out.grad_norm[pick],
         relative_grad=out.relative_grad[pick],
+        scaled_grad=out.scaled_grad[pick],
         converged=out.converged[pick],
         status=out.status[pick],
         polished=polished[pick],
@@ -263,7 +294,12 @@ def _optimise(
     )
 
 
-def _polish(objective: ScenarioObjective, out: OptimResult, config: PlannerConfig) -> Tensor:
+def _polish(
+    objective: ScenarioObjective,
+    out: OptimResult,
+    config: PlannerConfig,
+    grad_scale: Tensor | None,
+) -> Tensor:
     """Finish the unconverged finite rows of ``out`` by damped Newton, in place; (rows,) mask."""
     todo = ~out.converged & (out.status != Status.NON_FINITE)
     if config.polish_iter == 0 or not todo.any():
@@ -277,9 +313,10 @@ def _polish(objective: ScenarioObjective, out: OptimResult, config: PlannerConfi
         grad_tol=config.grad_tol,
         max_line_search=config.max_line_search,
         row_indexed=True,
+        grad_scale=None if grad_scale is None else grad_scale[rows],
     )
     # Newton's line search only accepts increases, so the polished point is never worse
-    for name in ("x", "value", "grad_norm", "relative_grad", "converged", "status"):
+    for name in ("x", "value", "grad_norm", "relative_grad", "scaled_grad", "converged", "status"):
         getattr(out, name)[rows] = getattr(newton, name)
     out.iterations[rows] += newton.iterations
     out.evaluations[rows] += newton.evaluations
@@ -333,6 +370,10 @@ def plan(
     )
     if n_ok < n:
         log.warning(
-            "%d of %d plans did not reach relative gradient %.1e", n - n_ok, n, config.grad_tol
+            "%d of %d plans did not pass the %s gradient test at %.1e",
+            n - n_ok,
+            n,
+            config.grad_test,
+            config.grad_tol,
         )
     return result

@@ -10,8 +10,11 @@ evaluated together), its own stopping test. A row that has stopped is frozen: it
 changes and, with ``row_indexed=True``, the objective is no longer called on it, so the
 cost of an iteration falls as rows converge.
 
-Convergence test (per row, scale-free in the objective's size):
-    |grad f(x)|_inf / max(1, |f(x)|) <= grad_tol.
+Convergence test (per row): |grad f(x)|_inf <= grad_tol * scale, where ``grad_scale`` (N,)
+gives each row's scale; without it the scale is max(1, |f(x)|), the relative test. The
+relative test is scale-free in the objective's size but not in a constant added to it: a
+caller whose objective carries a large constant (the planner's reward) passes a scale that
+leaves the constant out.
 
 ``row_indexed``: when True the objective is called as ``objective(x, rows)`` with x (n, D)
 holding only the rows ``rows`` (LongTensor (n,), positions in ``x0``), so it can pick the

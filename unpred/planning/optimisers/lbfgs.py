@@ -16,6 +16,7 @@ from unpred.planning.optimisers.result import (
     Objective,
     OptimResult,
     Status,
+    check_grad_scale,
     final_result,
     update_status,
 )
@@ -58,19 +59,22 @@ def lbfgs_maximise(
     line_search: str = "strong_wolfe",
     max_line_search: int = 25,
     row_indexed: bool = False,
+    grad_scale: Tensor | None = None,
 ) -> OptimResult:
     """Maximise each row of ``objective`` independently by L-BFGS.
 
     x0: (N, D) starts (cast to float64; the device is taken from it). ``history`` is the
     number of (s, y) pairs each row keeps. A row whose L-BFGS direction finds no acceptable
     step drops its history and retries along steepest ascent; if that fails too it stops with
-    ``Status.LINE_SEARCH_FAILED``. See the module docstring for ``row_indexed``.
+    ``Status.LINE_SEARCH_FAILED``. See the package docstring for ``row_indexed`` and for
+    ``grad_scale`` (N,), the per-row scale of the stopping test (None: max(1, |f|)).
     """
     line_search = resolve_line_search(line_search)
     if history < 1 or max_iter < 0:
         raise ConfigError(f"history must be >= 1 and max_iter >= 0, got {history}, {max_iter}")
     search = strong_wolfe if line_search == "strong_wolfe" else armijo
     x = x0.detach().to(torch.float64).clone()
+    grad_scale = check_grad_scale(grad_scale, x)
     n, dim = x.shape
     dev = x.device
     ev = Evaluator(objective, n, row_indexed, dev)
@@ -85,7 +89,7 @@ def lbfgs_maximise(
     status = torch.full((n,), int(Status.RUNNING), dtype=torch.long, device=dev)
     value_history = torch.full((n, max_iter + 1), math.nan, dtype=x.dtype, device=dev)
     value_history[:, 0] = -f
-    update_status(status, all_rows, f, g, grad_tol, iterations, max_iter)
+    update_status(status, all_rows, f, g, grad_tol, iterations, max_iter, grad_scale)
 
     # a failed search costs a loop pass without a step, so allow one retry per iteration
     for _ in range(2 * max_iter):
@@ -120,8 +124,12 @@ def lbfgs_maximise(
             iterations[moved] += 1
             _push_pair(moved, s, y, s_hist, y_hist, rho)
             value_history[moved, iterations[moved]] = -f[moved]
-            update_status(status, moved, f[moved], g[moved], grad_tol, iterations, max_iter)
-    return final_result(x, -f, -g, iterations, ev.evaluations, status, value_history, grad_tol)
+            update_status(
+                status, moved, f[moved], g[moved], grad_tol, iterations, max_iter, grad_scale
+            )
+    return final_result(
+        x, -f, -g, iterations, ev.evaluations, status, value_history, grad_tol, grad_scale
+    )
 
 
 def _clear_history(rows: Tensor, s_hist: Tensor, y_hist: Tensor, rho: Tensor) -> None:

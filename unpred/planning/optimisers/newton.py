@@ -17,6 +17,7 @@ from unpred.planning.optimisers.result import (
     Objective,
     OptimResult,
     Status,
+    check_grad_scale,
     final_result,
     update_status,
 )
@@ -99,17 +100,20 @@ def newton_maximise(
     grad_tol: float = 1e-6,
     max_line_search: int = 30,
     row_indexed: bool = False,
+    grad_scale: Tensor | None = None,
 ) -> OptimResult:
     """Maximise each row by damped Newton steps with Armijo backtracking.
 
     Meant for concave (or locally concave) problems: where -H is not positive definite it is
     shifted by a multiple of the identity until it is. ``hessian`` defaults to
-    :func:`autograd_hessian`. Same result type and stopping test as :func:`lbfgs_maximise`.
+    :func:`autograd_hessian`. Same result type and stopping test (``grad_scale``) as
+    :func:`lbfgs_maximise`.
     """
     if max_iter < 0:
         raise ConfigError(f"max_iter must be >= 0, got {max_iter}")
     hessian = hessian or autograd_hessian(objective, row_indexed)
     x = x0.detach().to(torch.float64).clone()
+    grad_scale = check_grad_scale(grad_scale, x)
     n, _ = x.shape
     dev = x.device
     ev = Evaluator(objective, n, row_indexed, dev)
@@ -120,7 +124,7 @@ def newton_maximise(
     status = torch.full((n,), int(Status.RUNNING), dtype=torch.long, device=dev)
     value_history = torch.full((n, max_iter + 1), math.nan, dtype=x.dtype, device=dev)
     value_history[:, 0] = -f
-    update_status(status, all_rows, f, g, grad_tol, iterations, max_iter)
+    update_status(status, all_rows, f, g, grad_tol, iterations, max_iter, grad_scale)
 
     for _ in range(max_iter):
         rows = torch.nonzero(status == Status.RUNNING).flatten()
@@ -144,5 +148,9 @@ def newton_maximise(
             g[moved] = ls.g[ls.ok]
             iterations[moved] += 1
             value_history[moved, iterations[moved]] = -f[moved]
-            update_status(status, moved, f[moved], g[moved], grad_tol, iterations, max_iter)
-    return final_result(x, -f, -g, iterations, ev.evaluations, status, value_history, grad_tol)
+            update_status(
+                status, moved, f[moved], g[moved], grad_tol, iterations, max_iter, grad_scale
+            )
+    return final_result(
+        x, -f, -g, iterations, ev.evaluations, status, value_history, grad_tol, grad_scale
+    )

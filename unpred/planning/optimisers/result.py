@@ -48,12 +48,14 @@ class OptimResult:
     - x: (N, D) the final point of each row
     - value: (N,) f(x)
     - grad_norm: (N,) |grad f(x)|_inf
-    - relative_grad: (N,) grad_norm / max(1, |value|), the quantity tested against grad_tol
+    - relative_grad: (N,) grad_norm / max(1, |value|)
     - iterations: (N,) int64 accepted steps
     - evaluations: (N,) int64 objective evaluations spent on the row
-    - converged: (N,) bool, relative_grad <= grad_tol
+    - converged: (N,) bool, scaled_grad <= grad_tol
     - status: (N,) int64 :class:`Status` codes
     - value_history: (N, max_iter + 1) f after 0, 1, ... iterations; NaN after the row stopped
+    - scaled_grad: (N,) grad_norm / the row's gradient scale, the quantity tested against
+      grad_tol (equal to relative_grad when no ``grad_scale`` was given)
     """
 
     x: Tensor
@@ -65,6 +67,7 @@ class OptimResult:
     converged: Tensor
     status: Tensor
     value_history: Tensor
+    scaled_grad: Tensor
 
     @property
     def message(self) -> list[str]:
@@ -109,6 +112,24 @@ def relative_grad(f: Tensor, g: Tensor) -> Tensor:
     return g.abs().amax(dim=-1) / f.abs().clamp_min(1.0)
 
 
+def scaled_grad(f: Tensor, g: Tensor, scale: Tensor | None) -> Tensor:
+    """|g|_inf / scale per row, the stopping test's quantity: f (n,), g (n, D), scale (n,) or
+    None for the relative test's max(1, |f|) -> (n,)."""
+    if scale is None:
+        return relative_grad(f, g)
+    return g.abs().amax(dim=-1) / scale
+
+
+def check_grad_scale(grad_scale: Tensor | None, x: Tensor) -> Tensor | None:
+    """``grad_scale`` as float64 (N,) on x's device after checking that it is positive."""
+    if grad_scale is None:
+        return None
+    scale = grad_scale.detach().to(x)
+    if tuple(scale.shape) != (len(x),) or not bool((scale > 0).all()):
+        raise ConfigError(f"grad_scale must be ({len(x)},) and positive, got {tuple(scale.shape)}")
+    return scale
+
+
 def update_status(
     status: Tensor,
     rows: Tensor,
@@ -117,10 +138,13 @@ def update_status(
     grad_tol: float,
     iterations: Tensor,
     max_iter: int,
+    grad_scale: Tensor | None = None,
 ) -> None:
-    """Set the status of ``rows`` from F (n,), grad F (n, D) at their current points."""
+    """Set the status of ``rows`` from F (n,), grad F (n, D) at their current points;
+    ``grad_scale`` (N,) of all rows, or None for the relative test."""
     finite = torch.isfinite(f) & torch.isfinite(g).all(dim=-1)
-    done = relative_grad(f, g) <= grad_tol
+    scale = None if grad_scale is None else grad_scale[rows]
+    done = scaled_grad(f, g, scale) <= grad_tol
     code = torch.full_like(rows, int(Status.RUNNING))
     code = torch.where(iterations[rows] >= max_iter, int(Status.MAX_ITER), code)
     code = torch.where(done, int(Status.CONVERGED), code)
@@ -137,6 +161,7 @@ def final_result(
     status: Tensor,
     value_history: Tensor,
     grad_tol: float,
+    grad_scale: Tensor | None = None,
 ) -> OptimResult:
     """The :class:`OptimResult` of f (N,), grad f (N, D) at x (N, D); rows still running are
     marked ``Status.MAX_ITER``."""
@@ -152,8 +177,9 @@ def final_result(
         converged=status == Status.CONVERGED,
         status=status,
         value_history=value_history,
+        scaled_grad=scaled_grad(f, g, grad_scale),
     )
     n_bad = int((~result.converged).sum())
     if n_bad:
-        log.info("%d of %d rows did not reach relative gradient %.1e", n_bad, len(x), grad_tol)
+        log.info("%d of %d rows did not reach gradient test %.1e", n_bad, len(x), grad_tol)
     return result
