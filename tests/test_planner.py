@@ -212,3 +212,19 @@ def test_a_constant_offset_or_scale_of_the_reward_leaves_the_plans(scene, reward
     before, after = plan(scene, reward, old), plan(scene, offset, old)
     assert after.converged.all() and (after.iterations < before.iterations).any()
     assert (after.states - before.states)[..., :2].norm(dim=-1).max() > 1e-4
+
+
+def test_a_warm_start_from_the_plan_takes_no_iterations(scene, reward, planned):
+    warm = plan(scene, reward, PlannerConfig(chunk_size=3), init=planned.actions)
+    assert warm.starts == ("init",) and warm.converged.all()
+    assert (warm.iterations == 0).all() and (warm.evaluations == 1).all()
+    assert torch.equal(warm.actions, planned.actions)
+    assert torch.allclose(warm.reward, planned.reward, rtol=1e-13)
+    # from a nearby point it returns to the same plan, faster than from the neutral start
+    gen = torch.Generator().manual_seed(0)
+    nudge = 1e-3 * torch.randn(planned.actions.shape, generator=gen, dtype=torch.float64)
+    near = plan(scene, reward, PlannerConfig(), init=planned.actions + nudge)
+    assert near.converged.all() and (near.iterations < planned.iterations).all()
+    assert (near.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-5
+    with pytest.raises(ConfigError, match="init has shape"):
+        plan(scene, reward, PlannerConfig(), init=planned.actions[:, 1:])

@@ -22,6 +22,7 @@ Starts (``PlannerConfig.starts``), all neutral (none uses the human's actions af
   (the desired speed where the target lane is empty), omega = 0
 With several starts all of them are optimised in one batch, and each scenario keeps the start
 with the best reward among those that converged (the best reward overall if none did).
+``plan(..., init=)`` starts from given actions instead (a warm start).
 """
 
 from __future__ import annotations
@@ -68,6 +69,9 @@ def _target_lane_speed(scene: ScenarioBatch) -> Tensor:
     count = mask.sum(dim=(1, 2))
     return torch.where(count > 0, total / count.clamp_min(1.0), scene.desired_speed)
 
+
+INIT_START = "init"
+"""``PlanResult.starts`` of a plan from caller-given initial actions (``plan(..., init=)``)."""
 
 STARTS: dict[str, Callable[[ScenarioBatch], Tensor]] = {
     "initial_speed": _initial_speed,
@@ -241,11 +245,20 @@ class ScenarioObjective:
 
 
 def _optimise(
-    scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig, theta: Tensor | None
+    scene: ScenarioBatch,
+    reward: LinearReward,
+    config: PlannerConfig,
+    theta: Tensor | None,
+    init: Tensor | None,
 ) -> PlanResult:
-    """Plan one chunk: all starts stacked into one batch of len(starts) * N rows."""
+    """Plan one chunk: all starts stacked into one batch of len(starts) * N rows, or the
+    given initial actions ``init`` (N, K, 2) as the only start."""
     n, k = scene.num_scenarios, scene.horizon
-    u0 = torch.cat([start_actions(scene, s) for s in config.starts]).reshape(-1, 2 * k)
+    starts = config.starts if init is None else (INIT_START,)
+    if init is None:
+        u0 = torch.cat([start_actions(scene, s) for s in starts]).reshape(-1, 2 * k)
+    else:
+        u0 = init.reshape(n, 2 * k)
     objective = ScenarioObjective(scene, reward, theta)
     grad_scale = objective.grad_scale(torch.arange(len(u0), device=u0.device), config.grad_test)
     if config.method == "lbfgs":
@@ -272,7 +285,7 @@ def _optimise(
             grad_scale=grad_scale,
         )
         polished = torch.zeros_like(out.converged)
-    best = _best_start(out, n, len(config.starts))
+    best = _best_start(out, n, len(starts))
     pick = best * n + torch.arange(n, device=best.device)
     actions = out.x[pick].view(n, k, 2)
     x0 = scene.ego_states[:, 0].to(actions)
@@ -290,7 +303,7 @@ def _optimise(
         status=out.status[pick],
         polished=polished[pick],
         start=best,
-        starts=config.starts,
+        starts=starts,
     )
 
 
@@ -338,16 +351,25 @@ def plan(
     reward: LinearReward,
     config: PlannerConfig,
     theta: Tensor | None = None,
+    init: Tensor | None = None,
 ) -> PlanResult:
     """Maximise ``reward.total`` over the actions of every scenario of ``scene``.
 
     ``theta`` (N, p), optional: one weight vector per scenario in place of ``reward.theta``
     (the reward's features and normaliser are kept), so that many rewards plan in one batch.
-    Runs on the device of the scene's tensors, in float64. Returns a :class:`PlanResult` with
-    N = ``len(scene)`` rows, in the scene's order.
+    ``init`` (N, K, 2), optional: initial actions, the only start in place of
+    ``config.starts`` (``PlanResult.starts`` is then ("init",)), to warm-start from earlier
+    plans, e.g. those under nearby weights; a plan that already passes the gradient test takes
+    0 iterations. Runs on the device of the scene's tensors, in float64. Returns a
+    :class:`PlanResult` with N = ``len(scene)`` rows, in the scene's order.
     """
     scene = scene.to(dtype=torch.float64)
     n = scene.num_scenarios
+    if init is not None:
+        expected = (n, scene.horizon, 2)
+        if tuple(init.shape) != expected:
+            raise ConfigError(f"init has shape {tuple(init.shape)}, expected {expected}")
+        init = init.detach().to(device=scene.ego_states.device, dtype=torch.float64)
     size = config.chunk_size or max(n, 1)
     parts = [
         _optimise(
@@ -355,6 +377,7 @@ def plan(
             reward,
             config,
             None if theta is None else theta[i : i + size],
+            None if init is None else init[i : i + size],
         )
         for i in range(0, max(n, 1), size)
     ]
@@ -364,7 +387,7 @@ def plan(
         "planned %d scenarios (%s, starts %s): %d converged, median %d iterations",
         n,
         config.method,
-        ",".join(config.starts),
+        ",".join(result.starts),
         n_ok,
         int(result.iterations.median()) if n else 0,
     )
