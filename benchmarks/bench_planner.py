@@ -13,29 +13,57 @@ quintic lateral move for the human trajectory. The normaliser is fitted on the h
 trajectories, as IRL would.
 
     .venv/bin/python benchmarks/bench_planner.py [--n 200] [--device cpu] [--json out.json]
-        [--grad-test weights|relative] [--grad-tol 1e-6]
+        [--grad-test weights|relative] [--grad-tol 1e-6] [--former]
+
+``--former`` runs the planner as it was before the Hessian preconditioner, the assembled
+Hessian and the offset-free stopping test (``FORMER``), and both it and the reference stop on
+the relative test |dR/du|_inf / max(1, |R|) <= grad_tol: the figures before those changes.
+
+The reference runs on one thread: torch.set_num_threads(1) around it, and the OpenMP, OpenBLAS
+and MKL pools of the process (numpy's and scipy's BLAS) are held to one thread before numpy and
+torch load (otherwise the BLAS pool's spinning threads give scipy a second core).
+``--threads`` sets the batched planner's torch threads (1 by default, the figure reported).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import logging
-import math
-import time
+import os
 
-import numpy as np
-import scipy.optimize
-import torch
+# thread pools read these when numpy and torch load, so they are set before those imports
+for _pool in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_pool] = "1"
 
-from unpred.data.scenarios import ScenarioBatch
-from unpred.data.tracks import DT
-from unpred.planning.planner import PlannerConfig, ScenarioObjective, plan, start_actions
-from unpred.reward.dynamics import rollout
-from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
-from unpred.reward.linear import LinearReward
+import argparse  # noqa: E402
+import json  # noqa: E402
+import logging  # noqa: E402
+import math  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.optimize  # noqa: E402
+import torch  # noqa: E402
+
+from unpred.data.scenarios import ScenarioBatch  # noqa: E402
+from unpred.data.tracks import DT  # noqa: E402
+from unpred.planning.planner import (  # noqa: E402
+    PlannerConfig,
+    ScenarioObjective,
+    plan,
+    start_actions,
+)
+from unpred.reward.dynamics import rollout  # noqa: E402
+from unpred.reward.features import (  # noqa: E402
+    FEATURE_NAMES,
+    FeatureConfig,
+    FeatureNormaliser,
+    compute_features,
+)
+from unpred.reward.linear import LinearReward  # noqa: E402
 
 M = 4
+FORMER = {"grad_test": "relative", "hessian": "autograd", "preconditioner": "identity"}
+"""The planner options that give the planner as it was before preconditioning (``--former``)."""
 REFERENCE_MAX_ITER = 1000  # more than the planner's L-BFGS budget, so scipy is not cut short
 THETA = (1.0, 2.0, 5.0, 1.5, 1.0, 1.0, 0.5)  # a plausible positive weighting of the 7 features
 
@@ -218,6 +246,7 @@ def main() -> None:
     parser.add_argument(
         "--grad-tol", type=float, default=PlannerConfig.grad_tol, help="planner.grad_tol of both"
     )
+    parser.add_argument("--former", action="store_true", help="the former planner (FORMER)")
     parser.add_argument("--json", default=None, help="write the numbers to this path")
     parser.add_argument("--dump", default=None, help="torch.save per-scenario results here")
     args = parser.parse_args()
@@ -227,13 +256,16 @@ def main() -> None:
     scene = realistic_scenes(args.n, args.k, args.seed)
     reward = fitted_reward(scene)
     config = PlannerConfig(grad_tol=args.grad_tol, grad_test=args.grad_test)
+    if args.former:
+        config = replace(config, **FORMER)
     device = torch.device(args.device)
 
     dev_scene = scene.to(device)
     dev_reward = LinearReward(
         reward.theta.to(device), reward.features, reward.config, reward.normaliser
     )
-    plan(dev_scene.select(slice(0, 2)), dev_reward, config)  # warm-up (kernels, allocator)
+    # warm-up (kernels, allocator, the first Hessian's tracing) on two scenes
+    plan(dev_scene.select(slice(0, 2)), dev_reward, replace(config, precondition_after=1))
     if device.type == "cuda":
         torch.cuda.synchronize()
     start, cpu_start = time.perf_counter(), time.process_time()
@@ -244,12 +276,16 @@ def main() -> None:
     batched_cpu_s = time.process_time() - cpu_start
 
     n_ref = args.reference_n or args.n
+    batched_threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    reference_threads = torch.get_num_threads()
     start, cpu_start = time.perf_counter(), time.process_time()
     ref_u, ref_f, ref_rel, ref_nit = scipy_plan(
         scene.select(slice(0, n_ref)), reward, REFERENCE_MAX_ITER, config
     )
     reference_s = (time.perf_counter() - start) * args.n / n_ref
     reference_cpu_s = (time.process_time() - cpu_start) * args.n / n_ref
+    torch.set_num_threads(batched_threads)
 
     ours_f = result.reward.cpu()[:n_ref]
     ours_states = result.states.cpu()[:n_ref]
@@ -262,7 +298,9 @@ def main() -> None:
         "n_scenarios": args.n,
         "horizon": args.k,
         "device": str(device),
-        "torch_threads": torch.get_num_threads(),
+        "torch_threads": batched_threads,
+        "reference_torch_threads": reference_threads,
+        "blas_threads": int(os.environ["OPENBLAS_NUM_THREADS"]),
         "batched_seconds": batched_s,
         "reference_seconds": reference_s,
         "reference_scenarios_timed": n_ref,
@@ -274,6 +312,7 @@ def main() -> None:
         "planner_not_converged": int((~result.converged).sum()),
         "planner_polished": int(result.polished.sum()),
         "reference_not_converged": int((ref_rel > config.grad_tol).sum()),
+        "former_planner": args.former,
         "grad_test": config.grad_test,
         "grad_tol": config.grad_tol,
         "max_relative_grad": float(result.relative_grad.max()),

@@ -8,6 +8,7 @@ import torch
 from unpred.planning.optimisers import (
     Status,
     autograd_hessian,
+    damped_cholesky,
     lbfgs_maximise,
     newton_maximise,
     strong_wolfe,
@@ -212,3 +213,47 @@ def test_a_gradient_scale_makes_the_stop_independent_of_a_constant(optimiser):
         assert (relative.grad_norm > 1e-3).any()
     with pytest.raises(ConfigError, match="grad_scale"):
         optimiser(f, torch.zeros_like(b), grad_scale=-scale)
+
+
+def test_a_hessian_metric_turns_lbfgs_into_newton_on_quadratics():
+    f, a, b, x_star = concave_quadratics()  # condition numbers up to 1000
+
+    def hessian(x, rows):
+        return -a[rows]
+
+    plain = lbfgs_maximise(f, torch.zeros_like(b), grad_tol=1e-10, row_indexed=True)
+    exact = lbfgs_maximise(
+        f, torch.zeros_like(b), hessian, grad_tol=1e-10, row_indexed=True, precondition_after=0
+    )
+    assert exact.converged.all() and (exact.iterations == 1).all()
+    assert torch.allclose(exact.x, x_star, atol=1e-9)
+    assert (plain.iterations[1:] > 10).all()
+    # after 3 plain iterations the metric arrives and the next step is exact
+    late = lbfgs_maximise(
+        f, torch.zeros_like(b), hessian, grad_tol=1e-10, row_indexed=True, precondition_after=3
+    )
+    assert (late.iterations[1:] == 4).all()
+    # a useless metric (zero curvature: a step 1e10 times the gradient) is dropped
+    bad = lbfgs_maximise(
+        lambda x: f(x),
+        torch.zeros_like(b),
+        lambda x: torch.zeros(*x.shape, x.shape[1], dtype=F64),
+        grad_tol=1e-10,
+        precondition_after=0,
+        max_iter=400,
+    )
+    assert bad.converged.all() and torch.allclose(bad.x, x_star, atol=1e-6)
+    with pytest.raises(ConfigError, match="precondition"):
+        lbfgs_maximise(f, torch.zeros_like(b), hessian, precondition_every=-1)
+
+
+def test_damped_cholesky_shifts_only_indefinite_rows():
+    f, a, _, _ = concave_quadratics(n=2, dim=5)
+    h = -a.clone()
+    h[1, 0, 0] = 50.0  # indefinite
+    chol = damped_cholesky(h)
+    assert torch.allclose(chol[0] @ chol[0].T, a[0], atol=1e-10)  # -H exactly
+    shift = chol[1] @ chol[1].T + h[1]
+    lam = shift.diagonal().mean()
+    assert lam > 0 and torch.allclose(shift, lam * torch.eye(5, dtype=F64), atol=1e-8)
+    assert torch.linalg.eigvalsh(-h[1] + lam * torch.eye(5, dtype=F64)).min() > 0

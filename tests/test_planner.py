@@ -8,7 +8,7 @@ import scipy.optimize
 import torch
 from scenario_factory import lane_change_batch
 
-from unpred.planning.optimisers import Status
+from unpred.planning.optimisers import Status, autograd_hessian
 from unpred.planning.planner import PlannerConfig, ScenarioObjective, plan, start_actions
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
@@ -151,6 +151,10 @@ def test_not_converged_is_flagged_or_polished(scene, reward, planned):
         {"starts": ()},
         {"chunk_size": -1},
         {"line_search": "exact"},
+        {"grad_test": "absolute"},
+        {"hessian": "finite_differences"},
+        {"preconditioner": "diagonal"},
+        {"precondition_after": -1},
     ],
 )
 def test_bad_config_is_rejected(scene, reward, bad):
@@ -228,3 +232,24 @@ def test_a_warm_start_from_the_plan_takes_no_iterations(scene, reward, planned):
     assert (near.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-5
     with pytest.raises(ConfigError, match="init has shape"):
         plan(scene, reward, PlannerConfig(), init=planned.actions[:, 1:])
+
+
+def test_assembled_hessian_of_the_objective_matches_autograd(scene, reward):
+    theta = torch.stack([reward.theta, 2.0 * reward.theta.flip(0), reward.theta, reward.theta])
+    objective = ScenarioObjective(scene, reward, theta)
+    rows = torch.tensor([5, 1, 2])  # row 5: scenario 1 of a second stacked start
+    u = scene.ego_actions[rows % 4].reshape(3, -1) + 0.05
+    ours = objective.hessian(u, rows)
+    reference = autograd_hessian(objective, row_indexed=True)(u, rows)
+    assert torch.allclose(ours, reference, rtol=1e-9, atol=1e-9 * reference.abs().max())
+
+
+def test_the_hessian_preconditioner_finds_the_same_plans_sooner(scene, reward, planned):
+    plain = plan(scene, reward, PlannerConfig(preconditioner="identity"))
+    early = plan(scene, reward, PlannerConfig(precondition_after=5, precondition_every=0))
+    assert plain.converged.all() and early.converged.all()
+    assert torch.equal(plain.iterations, planned.iterations)  # these converge before 50
+    assert (early.iterations < plain.iterations).all()
+    assert (early.states - plain.states)[..., :2].norm(dim=-1).max() < 1e-5
+    autograd = plan(scene, reward, PlannerConfig(precondition_after=5, hessian="autograd"))
+    assert (autograd.states - early.states)[..., :2].norm(dim=-1).max() < 1e-5

@@ -9,10 +9,12 @@ scenario, from its x_0 and with its neighbours replayed as recorded,
 is found by the batched optimisers of :mod:`unpred.planning.optimisers`
 (L-BFGS by default, damped exact
 Newton as an option) on the flattened actions (N, 2K). Every scenario has its own line search
-and stopping test and stops moving once converged. The few scenarios that L-BFGS leaves short
-of the tolerance after ``max_iter`` iterations (badly conditioned ones: the turn rates move the
-positions through a double sum) are finished by damped Newton with the exact Hessian
-(``polish_iter``); ``PlanResult.polished`` says which.
+and stopping test and stops moving once converged. Lane changes are badly conditioned (the
+turn rates move the positions through a double sum), so after ``precondition_after`` plain
+iterations each scenario's L-BFGS takes its exact Hessian (``ScenarioObjective.hessian``) as
+its metric. The scenarios that L-BFGS still leaves short of the tolerance after ``max_iter``
+iterations are finished by damped Newton with the exact Hessian (``polish_iter``);
+``PlanResult.polished`` says which.
 
 Starts (``PlannerConfig.starts``), all neutral (none uses the human's actions after u_0):
 - "initial_speed": v = the ego's initial speed ``scene.ego_actions[:, 0, 0]``, omega = 0
@@ -37,11 +39,14 @@ from torch import Tensor
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.planning.optimisers import (
     LINE_SEARCHES,
+    Hessian,
     OptimResult,
     Status,
+    autograd_hessian,
     lbfgs_maximise,
     newton_maximise,
 )
+from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import StepContext, feature_indices, features_at, step_context
 from unpred.reward.linear import LinearReward
@@ -51,6 +56,10 @@ log = logging.getLogger(__name__)
 
 METHODS = ("lbfgs", "newton")
 GRAD_TESTS = ("weights", "relative")
+HESSIANS = ("assembly", "autograd")
+PRECONDITIONERS = ("hessian", "identity")
+HESSIAN_BLOCK = 128
+"""Rows per call of the assembled Hessian (p (2K)^2 float64 each: 1.1 MB at K = 70, p = 7)."""
 TARGET_SLOTS = tuple(i for i, name in enumerate(NEIGHBOUR_SLOTS) if name.startswith("target"))
 
 
@@ -85,19 +94,31 @@ STARTS: dict[str, Callable[[ScenarioBatch], Tensor]] = {
 class PlannerConfig:
     """How to maximise the reward; defaults suit K = 70 highway lane changes.
 
-    - method: "lbfgs" (default) or "newton" (damped exact Newton, Hessian by autograd)
+    - method: "lbfgs" (default) or "newton" (damped exact Newton)
     - max_iter: iterations per scenario of the main method
     - polish_iter: damped-Newton iterations (exact Hessian) for the scenarios L-BFGS leaves
-      short of grad_tol after max_iter; 0 turns this off. A few lane changes are so badly
-      conditioned (the turn rates act on positions through a double sum) that L-BFGS, like
-      scipy's L-BFGS-B, crawls for thousands of iterations where Newton needs tens.
+      short of grad_tol after max_iter; 0 turns this off
     - history: L-BFGS (s, y) pairs per scenario
+    - preconditioner: "hessian" (default): after precondition_after iterations a scenario's
+      L-BFGS takes its exact Hessian, damped to be negative definite, as the initial inverse
+      Hessian H0, renewed every precondition_every iterations (0: once). Lane changes are so
+      badly conditioned (the turn rates act on positions through a double sum) that plain
+      L-BFGS, like scipy's L-BFGS-B, needs hundreds to thousands of iterations; preconditioned,
+      they converge a few iterations later. "identity": plain L-BFGS (H0 = gamma I), the former
+      planner.
+    - precondition_after: plain L-BFGS iterations first (50), enough to settle which local
+      optimum (pass or fall back) the neutral start leads to before Newton-like steps are taken
+    - precondition_every: iterations between Hessians of a scenario still running (25)
     - grad_tol: stop a scenario once |dR/du|_inf <= grad_tol * scale, the scale set by grad_test
     - grad_test: "weights" (default): scale = sum_j |theta_j|, how much one step's reward varies
       over the training range of the features (min-max normalised, each spans [0, 1] there).
       It leaves out the normaliser's constant offset, which makes up most of |R| (about 650
       of the 7-feature reward), and scales with theta as R does, so the plans do not depend
       on either. "relative": scale = max(1, |R|), the former test, which an offset loosens.
+    - hessian: how the preconditioner and Newton (the polish, or method "newton") get the
+      exact Hessian: "assembly" (default), the chain rule through the unicycle of
+      ``reward.derivatives``, 3-4 times faster than "autograd", double backward through the
+      rollout (the former way)
     - line_search: "strong_wolfe" (default) or "armijo" (L-BFGS only)
     - max_line_search: objective evaluations per line search
     - starts: names from ``STARTS``, optimised together; the best reward is kept
@@ -110,6 +131,10 @@ class PlannerConfig:
     history: int = 10
     grad_tol: float = 1e-6
     grad_test: str = "weights"
+    hessian: str = "assembly"
+    preconditioner: str = "hessian"
+    precondition_after: int = 50
+    precondition_every: int = 25
     line_search: str = "strong_wolfe"
     max_line_search: int = 25
     starts: tuple[str, ...] = ("initial_speed",)
@@ -123,6 +148,13 @@ class PlannerConfig:
             raise ConfigError(
                 f"planner.grad_test must be one of {GRAD_TESTS}, got {self.grad_test!r}"
             )
+        if self.hessian not in HESSIANS:
+            raise ConfigError(f"planner.hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise ConfigError(
+                f"planner.preconditioner must be one of {PRECONDITIONERS}, "
+                f"got {self.preconditioner!r}"
+            )
         if self.line_search not in LINE_SEARCHES:
             raise ConfigError(
                 f"planner.line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}"
@@ -132,7 +164,14 @@ class PlannerConfig:
             raise ConfigError(
                 f"planner.starts must be distinct names from {sorted(STARTS)}, got {self.starts}"
             )
-        for name, least in (("chunk_size", 0), ("max_iter", 1), ("polish_iter", 0)):
+        least_values = (
+            ("chunk_size", 0),
+            ("max_iter", 1),
+            ("polish_iter", 0),
+            ("precondition_after", 0),
+            ("precondition_every", 0),
+        )
+        for name, least in least_values:
             if getattr(self, name) < least:
                 raise ConfigError(f"planner.{name} must be >= {least}, got {getattr(self, name)}")
         if not self.grad_tol > 0:
@@ -203,6 +242,7 @@ class ScenarioObjective:
     """
 
     def __init__(self, scene: ScenarioBatch, reward: LinearReward, theta: Tensor | None = None):
+        self.scene = scene
         self.n, self.k = scene.num_scenarios, scene.horizon
         self.x0 = scene.ego_states[:, 0].to(torch.float64)
         self.context = step_context(scene, torch.float64)
@@ -228,6 +268,27 @@ class ScenarioObjective:
         # a fork of the reward (pass a car or fall back) can end in the other local optimum
         # (benchmarks/bench_two_stage.py counts them).
         return (summed * self.theta[scenarios]).sum(dim=-1)
+
+    def hessian(self, u: Tensor, rows: Tensor) -> Tensor:
+        """(n, 2K, 2K) Hessian of R at u (n, 2K) of ``rows`` (n,), by the exact chain-rule
+        assembly of :func:`unpred.reward.derivatives.feature_derivatives` (a test holds it equal
+        to autograd's), HESSIAN_BLOCK rows at a time to bound the (n, p, 2K, 2K) per feature."""
+        parts = []
+        for i in range(0, len(rows), HESSIAN_BLOCK):
+            sub = rows[i : i + HESSIAN_BLOCK]
+            scenarios = sub % self.n
+            _, per_feature = feature_derivatives(
+                self.scene.select(scenarios),
+                u[i : i + HESSIAN_BLOCK].detach().view(-1, self.k, 2),
+                self.reward.config,
+                self.reward.normaliser,
+                self.reward.features,
+            )
+            if self.theta.dim() == 1:
+                parts.append(torch.einsum("p,npij->nij", self.theta, per_feature))
+            else:
+                parts.append(torch.einsum("np,npij->nij", self.theta[scenarios], per_feature))
+        return torch.cat(parts)
 
     def weight_scale(self, rows: Tensor) -> Tensor:
         """(n,) sum_j |theta_j| of the rows' scenarios (1 where theta is 0), rows (n,) int64.
@@ -262,9 +323,11 @@ def _optimise(
     objective = ScenarioObjective(scene, reward, theta)
     grad_scale = objective.grad_scale(torch.arange(len(u0), device=u0.device), config.grad_test)
     if config.method == "lbfgs":
+        rows = torch.arange(len(u0), device=u0.device)
         out = lbfgs_maximise(
             objective,
             u0,
+            _hessian(objective, config, rows) if config.preconditioner == "hessian" else None,
             max_iter=config.max_iter,
             history=config.history,
             grad_tol=config.grad_tol,
@@ -272,12 +335,15 @@ def _optimise(
             max_line_search=config.max_line_search,
             row_indexed=True,
             grad_scale=grad_scale,
+            precondition_after=config.precondition_after,
+            precondition_every=config.precondition_every,
         )
         polished = _polish(objective, out, config, grad_scale)
     else:
         out = newton_maximise(
             objective,
             u0,
+            _hessian(objective, config, torch.arange(len(u0), device=u0.device)),
             max_iter=config.max_iter,
             grad_tol=config.grad_tol,
             max_line_search=config.max_line_search,
@@ -322,6 +388,7 @@ def _polish(
     newton = newton_maximise(
         lambda u, sub: objective(u, rows[sub]),
         out.x[rows],
+        _hessian(objective, config, rows),
         max_iter=config.polish_iter,
         grad_tol=config.grad_tol,
         max_line_search=config.max_line_search,
@@ -334,6 +401,13 @@ def _polish(
     out.iterations[rows] += newton.iterations
     out.evaluations[rows] += newton.evaluations
     return todo
+
+
+def _hessian(objective: ScenarioObjective, config: PlannerConfig, rows: Tensor) -> Hessian:
+    """Newton's Hessian callback on the objective's ``rows`` (its ``sub`` index into them)."""
+    if config.hessian == "assembly":
+        return lambda u, sub: objective.hessian(u, rows[sub])
+    return autograd_hessian(lambda u, sub: objective(u, rows[sub]), row_indexed=True)
 
 
 def _best_start(out: OptimResult, n: int, n_starts: int) -> Tensor:

@@ -32,7 +32,12 @@ from unpred.planning.optimisers.line_search import (
     armijo,
     strong_wolfe,
 )
-from unpred.planning.optimisers.newton import Hessian, autograd_hessian, newton_maximise
+from unpred.planning.optimisers.newton import (
+    Hessian,
+    autograd_hessian,
+    damped_cholesky,
+    newton_maximise,
+)
 from unpred.planning.optimisers.result import Objective, OptimResult, Status
 
 __all__ = [
@@ -44,6 +49,7 @@ __all__ = [
     "Status",
     "armijo",
     "autograd_hessian",
+    "damped_cholesky",
     "lbfgs_maximise",
     "newton_maximise",
     "strong_wolfe",

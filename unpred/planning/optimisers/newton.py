@@ -64,31 +64,37 @@ def autograd_hessian(
     return hessian
 
 
-def _damped_newton_direction(g: Tensor, h: Tensor) -> Tensor:
-    """Solve (-H + lam I) p = g per row with the smallest lam of 0, 1e-10 s, 1e-9 s, ... that
-    makes the matrix positive definite (s = max(1, max |diag H|)); g (n, D), h (n, D, D).
+def damped_cholesky(h: Tensor) -> Tensor:
+    """Lower Cholesky factors (n, D, D) of -H + lam I, per row with the smallest lam of 0,
+    1e-10 s, 1e-9 s, ... that makes it positive definite (s = max(1, max |diag H|)).
+
+    h (n, D, D): Hessians of functions to maximise, so -H is positive definite near a strict
+    maximum and only indefinite rows are shifted. A row still indefinite after the largest
+    shift gets sqrt(s) I, which turns a Newton step into steepest ascent scaled by 1/s.
     """
-    n, dim = g.shape
-    eye = torch.eye(dim, dtype=g.dtype, device=g.device)
+    n, dim, _ = h.shape
+    eye = torch.eye(dim, dtype=h.dtype, device=h.device)
     scale = h.diagonal(dim1=1, dim2=2).abs().amax(-1).clamp_min(1.0)
-    lam = torch.zeros(n, dtype=g.dtype, device=g.device)
-    p = torch.zeros_like(g)
-    todo = torch.ones(n, dtype=torch.bool, device=g.device)
+    lam = torch.zeros(n, dtype=h.dtype, device=h.device)
+    out = torch.empty_like(h)
+    todo = torch.ones(n, dtype=torch.bool, device=h.device)
     for k in range(25):
-        a = -h[todo] + lam[todo, None, None] * eye
-        chol, info = torch.linalg.cholesky_ex(a)
-        good = info == 0
         idx = torch.nonzero(todo).flatten()
-        if good.any():
-            sol = torch.cholesky_solve(g[idx[good], :, None], chol[good])[..., 0]
-            p[idx[good]] = sol
+        chol, info = torch.linalg.cholesky_ex(-h[idx] + lam[idx, None, None] * eye)
+        good = info == 0
+        out[idx[good]] = chol[good]
         todo[idx[good]] = False
         if not todo.any():
             break
         lam[todo] = scale[todo] * 10.0 ** (k - 10)
-    # still indefinite after the largest damping: fall back to scaled steepest ascent
-    p[todo] = g[todo] / scale[todo, None]
-    return p
+    out[todo] = eye * scale[todo, None, None].sqrt()
+    return out
+
+
+def _damped_newton_direction(g: Tensor, h: Tensor) -> Tensor:
+    """Solve (-H + lam I) p = g per row with the damping of :func:`damped_cholesky`;
+    g (n, D), h (n, D, D)."""
+    return torch.cholesky_solve(g[..., None], damped_cholesky(h))[..., 0]
 
 
 def newton_maximise(
