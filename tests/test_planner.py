@@ -1,12 +1,14 @@
 """The planner on hand-built lane changes with the real 7-feature reward."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import scipy.optimize
 import torch
 from scenario_factory import lane_change_batch
 
-from unpred.planning.optimisers import Status
+from unpred.planning.optimisers import Status, autograd_hessian
 from unpred.planning.planner import PlannerConfig, ScenarioObjective, plan, start_actions
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
@@ -109,7 +111,8 @@ def test_newton_finds_the_same_plans(scene, reward, planned):
 
 def test_chunks_and_extra_starts(scene, reward, planned):
     chunked = plan(scene, reward, PlannerConfig(chunk_size=3))
-    assert torch.allclose(chunked.actions, planned.actions, rtol=1e-10, atol=1e-10)
+    # batches of other sizes round differently (1e-12), which the iterations amplify
+    assert torch.allclose(chunked.actions, planned.actions, rtol=1e-8, atol=1e-8)
     assert torch.equal(chunked.iterations, planned.iterations)
     starts = ("initial_speed", "target_lane_speed")
     multi = plan(scene, reward, PlannerConfig(starts=starts))
@@ -148,6 +151,10 @@ def test_not_converged_is_flagged_or_polished(scene, reward, planned):
         {"starts": ()},
         {"chunk_size": -1},
         {"line_search": "exact"},
+        {"grad_test": "absolute"},
+        {"hessian": "finite_differences"},
+        {"preconditioner": "diagonal"},
+        {"precondition_after": -1},
     ],
 )
 def test_bad_config_is_rejected(scene, reward, bad):
@@ -173,8 +180,6 @@ def test_config_file_gives_the_defaults():
 
 
 def test_per_scenario_weights_plan_like_separate_rewards(scene, reward, planned):
-    from dataclasses import replace
-
     other = replace(reward, theta=torch.tensor((2.0, 1.0, 3.0, 0.5, 2.0, 0.0, 1.0)))
     alone = plan(scene, other, PlannerConfig())
     stacked = type(scene).concat([scene, scene])
@@ -186,3 +191,65 @@ def test_per_scenario_weights_plan_like_separate_rewards(scene, reward, planned)
     assert not torch.allclose(alone.actions, planned.actions, atol=1e-3)
     with pytest.raises(ConfigError, match="per-scenario theta"):
         plan(scene, reward, PlannerConfig(), theta=reward.theta.expand(3, 7))
+
+
+def shifted(reward, shift):
+    """``reward`` with every normalised feature raised by ``shift``: R + shift K sum(theta)."""
+    norm = reward.normaliser
+    span = norm.high - norm.low
+    low, high = norm.low - shift * span, norm.high - shift * span
+    return replace(reward, normaliser=FeatureNormaliser(low=low, high=high))
+
+
+def test_a_constant_offset_or_scale_of_the_reward_leaves_the_plans(scene, reward, planned):
+    offset = shifted(reward, 100.0)  # adds 36,000 to rewards of about 270
+    moved = plan(scene, offset, PlannerConfig())
+    assert torch.allclose(
+        moved.reward - planned.reward, torch.tensor(36_000.0, dtype=torch.float64)
+    )
+    assert moved.converged.all()
+    assert (moved.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-6
+    scaled = plan(scene, replace(reward, theta=50.0 * reward.theta), PlannerConfig())
+    assert (scaled.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-6
+    # the relative test measures the gradient against |R|, so the offset loosens it 130-fold
+    old = PlannerConfig(grad_test="relative")
+    before, after = plan(scene, reward, old), plan(scene, offset, old)
+    assert after.converged.all() and (after.iterations < before.iterations).any()
+    assert (after.states - before.states)[..., :2].norm(dim=-1).max() > 1e-4
+
+
+def test_a_warm_start_from_the_plan_takes_no_iterations(scene, reward, planned):
+    warm = plan(scene, reward, PlannerConfig(chunk_size=3), init=planned.actions)
+    assert warm.starts == ("init",) and warm.converged.all()
+    assert (warm.iterations == 0).all() and (warm.evaluations == 1).all()
+    assert torch.equal(warm.actions, planned.actions)
+    assert torch.allclose(warm.reward, planned.reward, rtol=1e-13)
+    # from a nearby point it returns to the same plan, faster than from the neutral start
+    gen = torch.Generator().manual_seed(0)
+    nudge = 1e-3 * torch.randn(planned.actions.shape, generator=gen, dtype=torch.float64)
+    near = plan(scene, reward, PlannerConfig(), init=planned.actions + nudge)
+    assert near.converged.all() and (near.iterations < planned.iterations).all()
+    assert (near.states - planned.states)[..., :2].norm(dim=-1).max() < 1e-5
+    with pytest.raises(ConfigError, match="init has shape"):
+        plan(scene, reward, PlannerConfig(), init=planned.actions[:, 1:])
+
+
+def test_assembled_hessian_of_the_objective_matches_autograd(scene, reward):
+    theta = torch.stack([reward.theta, 2.0 * reward.theta.flip(0), reward.theta, reward.theta])
+    objective = ScenarioObjective(scene, reward, theta)
+    rows = torch.tensor([5, 1, 2])  # row 5: scenario 1 of a second stacked start
+    u = scene.ego_actions[rows % 4].reshape(3, -1) + 0.05
+    ours = objective.hessian(u, rows)
+    reference = autograd_hessian(objective, row_indexed=True)(u, rows)
+    assert torch.allclose(ours, reference, rtol=1e-9, atol=1e-9 * reference.abs().max())
+
+
+def test_the_hessian_preconditioner_finds_the_same_plans_sooner(scene, reward, planned):
+    plain = plan(scene, reward, PlannerConfig(preconditioner="identity"))
+    early = plan(scene, reward, PlannerConfig(precondition_after=5, precondition_every=0))
+    assert plain.converged.all() and early.converged.all()
+    assert torch.equal(plain.iterations, planned.iterations)  # these converge before 50
+    assert (early.iterations < plain.iterations).all()
+    assert (early.states - plain.states)[..., :2].norm(dim=-1).max() < 1e-5
+    autograd = plan(scene, reward, PlannerConfig(precondition_after=5, hessian="autograd"))
+    assert (autograd.states - early.states)[..., :2].norm(dim=-1).max() < 1e-5

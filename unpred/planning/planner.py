@@ -9,10 +9,12 @@ scenario, from its x_0 and with its neighbours replayed as recorded,
 is found by the batched optimisers of :mod:`unpred.planning.optimisers`
 (L-BFGS by default, damped exact
 Newton as an option) on the flattened actions (N, 2K). Every scenario has its own line search
-and stopping test and stops moving once converged. The few scenarios that L-BFGS leaves short
-of the tolerance after ``max_iter`` iterations (badly conditioned ones: the turn rates move the
-positions through a double sum) are finished by damped Newton with the exact Hessian
-(``polish_iter``); ``PlanResult.polished`` says which.
+and stopping test and stops moving once converged. Lane changes are badly conditioned (the
+turn rates move the positions through a double sum), so after ``precondition_after`` plain
+iterations each scenario's L-BFGS takes its exact Hessian (``ScenarioObjective.hessian``) as
+its metric. The scenarios that L-BFGS still leaves short of the tolerance after ``max_iter``
+iterations are finished by damped Newton with the exact Hessian (``polish_iter``);
+``PlanResult.polished`` says which.
 
 Starts (``PlannerConfig.starts``), all neutral (none uses the human's actions after u_0):
 - "initial_speed": v = the ego's initial speed ``scene.ego_actions[:, 0, 0]``, omega = 0
@@ -22,6 +24,7 @@ Starts (``PlannerConfig.starts``), all neutral (none uses the human's actions af
   (the desired speed where the target lane is empty), omega = 0
 With several starts all of them are optimised in one batch, and each scenario keeps the start
 with the best reward among those that converged (the best reward overall if none did).
+``plan(..., init=)`` starts from given actions instead (a warm start).
 """
 
 from __future__ import annotations
@@ -36,11 +39,14 @@ from torch import Tensor
 from unpred.data.scenarios import NEIGHBOUR_SLOTS, ScenarioBatch
 from unpred.planning.optimisers import (
     LINE_SEARCHES,
+    Hessian,
     OptimResult,
     Status,
+    autograd_hessian,
     lbfgs_maximise,
     newton_maximise,
 )
+from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import StepContext, feature_indices, features_at, step_context
 from unpred.reward.linear import LinearReward
@@ -49,6 +55,11 @@ from unpred.utils.errors import ConfigError
 log = logging.getLogger(__name__)
 
 METHODS = ("lbfgs", "newton")
+GRAD_TESTS = ("weights", "relative")
+HESSIANS = ("assembly", "autograd")
+PRECONDITIONERS = ("hessian", "identity")
+HESSIAN_BLOCK = 128
+"""Rows per call of the assembled Hessian (p (2K)^2 float64 each: 1.1 MB at K = 70, p = 7)."""
 TARGET_SLOTS = tuple(i for i, name in enumerate(NEIGHBOUR_SLOTS) if name.startswith("target"))
 
 
@@ -68,6 +79,9 @@ def _target_lane_speed(scene: ScenarioBatch) -> Tensor:
     return torch.where(count > 0, total / count.clamp_min(1.0), scene.desired_speed)
 
 
+INIT_START = "init"
+"""``PlanResult.starts`` of a plan from caller-given initial actions (``plan(..., init=)``)."""
+
 STARTS: dict[str, Callable[[ScenarioBatch], Tensor]] = {
     "initial_speed": _initial_speed,
     "desired_speed": _desired_speed,
@@ -80,14 +94,31 @@ STARTS: dict[str, Callable[[ScenarioBatch], Tensor]] = {
 class PlannerConfig:
     """How to maximise the reward; defaults suit K = 70 highway lane changes.
 
-    - method: "lbfgs" (default) or "newton" (damped exact Newton, Hessian by autograd)
+    - method: "lbfgs" (default) or "newton" (damped exact Newton)
     - max_iter: iterations per scenario of the main method
     - polish_iter: damped-Newton iterations (exact Hessian) for the scenarios L-BFGS leaves
-      short of grad_tol after max_iter; 0 turns this off. A few lane changes are so badly
-      conditioned (the turn rates act on positions through a double sum) that L-BFGS, like
-      scipy's L-BFGS-B, crawls for thousands of iterations where Newton needs tens.
+      short of grad_tol after max_iter; 0 turns this off
     - history: L-BFGS (s, y) pairs per scenario
-    - grad_tol: stop a scenario at |dR/du|_inf / max(1, |R|) <= grad_tol
+    - preconditioner: "hessian" (default): after precondition_after iterations a scenario's
+      L-BFGS takes its exact Hessian, damped to be negative definite, as the initial inverse
+      Hessian H0, renewed every precondition_every iterations (0: once). Lane changes are so
+      badly conditioned (the turn rates act on positions through a double sum) that plain
+      L-BFGS, like scipy's L-BFGS-B, needs hundreds to thousands of iterations; preconditioned,
+      they converge a few iterations later. "identity": plain L-BFGS (H0 = gamma I), the former
+      planner.
+    - precondition_after: plain L-BFGS iterations first (50), enough to settle which local
+      optimum (pass or fall back) the neutral start leads to before Newton-like steps are taken
+    - precondition_every: iterations between Hessians of a scenario still running (25)
+    - grad_tol: stop a scenario once |dR/du|_inf <= grad_tol * scale, the scale set by grad_test
+    - grad_test: "weights" (default): scale = sum_j |theta_j|, how much one step's reward varies
+      over the training range of the features (min-max normalised, each spans [0, 1] there).
+      It leaves out the normaliser's constant offset, which makes up most of |R| (about 650
+      of the 7-feature reward), and scales with theta as R does, so the plans do not depend
+      on either. "relative": scale = max(1, |R|), the former test, which an offset loosens.
+    - hessian: how the preconditioner and Newton (the polish, or method "newton") get the
+      exact Hessian: "assembly" (default), the chain rule through the unicycle of
+      ``reward.derivatives``, 3-4 times faster than "autograd", double backward through the
+      rollout (the former way)
     - line_search: "strong_wolfe" (default) or "armijo" (L-BFGS only)
     - max_line_search: objective evaluations per line search
     - starts: names from ``STARTS``, optimised together; the best reward is kept
@@ -99,6 +130,11 @@ class PlannerConfig:
     polish_iter: int = 50
     history: int = 10
     grad_tol: float = 1e-6
+    grad_test: str = "weights"
+    hessian: str = "assembly"
+    preconditioner: str = "hessian"
+    precondition_after: int = 50
+    precondition_every: int = 25
     line_search: str = "strong_wolfe"
     max_line_search: int = 25
     starts: tuple[str, ...] = ("initial_speed",)
@@ -108,6 +144,17 @@ class PlannerConfig:
         object.__setattr__(self, "starts", tuple(self.starts))
         if self.method not in METHODS:
             raise ConfigError(f"planner.method must be one of {METHODS}, got {self.method!r}")
+        if self.grad_test not in GRAD_TESTS:
+            raise ConfigError(
+                f"planner.grad_test must be one of {GRAD_TESTS}, got {self.grad_test!r}"
+            )
+        if self.hessian not in HESSIANS:
+            raise ConfigError(f"planner.hessian must be one of {HESSIANS}, got {self.hessian!r}")
+        if self.preconditioner not in PRECONDITIONERS:
+            raise ConfigError(
+                f"planner.preconditioner must be one of {PRECONDITIONERS}, "
+                f"got {self.preconditioner!r}"
+            )
         if self.line_search not in LINE_SEARCHES:
             raise ConfigError(
                 f"planner.line_search must be one of {LINE_SEARCHES}, got {self.line_search!r}"
@@ -117,7 +164,14 @@ class PlannerConfig:
             raise ConfigError(
                 f"planner.starts must be distinct names from {sorted(STARTS)}, got {self.starts}"
             )
-        for name, least in (("chunk_size", 0), ("max_iter", 1), ("polish_iter", 0)):
+        least_values = (
+            ("chunk_size", 0),
+            ("max_iter", 1),
+            ("polish_iter", 0),
+            ("precondition_after", 0),
+            ("precondition_every", 0),
+        )
+        for name, least in least_values:
             if getattr(self, name) < least:
                 raise ConfigError(f"planner.{name} must be >= {least}, got {getattr(self, name)}")
         if not self.grad_tol > 0:
@@ -133,7 +187,8 @@ class PlanResult:
     - reward: (N,) R(u*)
     - iterations, evaluations: (N,) int64 of the kept start
     - grad_norm: (N,) |dR/du|_inf at u*; relative_grad: grad_norm / max(1, |reward|)
-    - converged: (N,) bool, relative_grad <= grad_tol
+    - scaled_grad: (N,) grad_norm / the scale of ``grad_test`` (relative_grad for "relative")
+    - converged: (N,) bool, scaled_grad <= grad_tol
     - status: (N,) int64 ``unpred.planning.optimisers.Status`` codes
     - polished: (N,) bool, finished by Newton after L-BFGS (iterations count both)
     - start: (N,) int64 index into ``starts`` of the kept start
@@ -146,6 +201,7 @@ class PlanResult:
     evaluations: Tensor
     grad_norm: Tensor
     relative_grad: Tensor
+    scaled_grad: Tensor
     converged: Tensor
     status: Tensor
     polished: Tensor
@@ -186,6 +242,7 @@ class ScenarioObjective:
     """
 
     def __init__(self, scene: ScenarioBatch, reward: LinearReward, theta: Tensor | None = None):
+        self.scene = scene
         self.n, self.k = scene.num_scenarios, scene.horizon
         self.x0 = scene.ego_states[:, 0].to(torch.float64)
         self.context = step_context(scene, torch.float64)
@@ -212,37 +269,89 @@ class ScenarioObjective:
         # (benchmarks/bench_two_stage.py counts them).
         return (summed * self.theta[scenarios]).sum(dim=-1)
 
+    def hessian(self, u: Tensor, rows: Tensor) -> Tensor:
+        """(n, 2K, 2K) Hessian of R at u (n, 2K) of ``rows`` (n,), by the exact chain-rule
+        assembly of :func:`unpred.reward.derivatives.feature_derivatives` (a test holds it equal
+        to autograd's), HESSIAN_BLOCK rows at a time to bound the (n, p, 2K, 2K) per feature."""
+        parts = []
+        for i in range(0, len(rows), HESSIAN_BLOCK):
+            sub = rows[i : i + HESSIAN_BLOCK]
+            scenarios = sub % self.n
+            _, per_feature = feature_derivatives(
+                self.scene.select(scenarios),
+                u[i : i + HESSIAN_BLOCK].detach().view(-1, self.k, 2),
+                self.reward.config,
+                self.reward.normaliser,
+                self.reward.features,
+            )
+            if self.theta.dim() == 1:
+                parts.append(torch.einsum("p,npij->nij", self.theta, per_feature))
+            else:
+                parts.append(torch.einsum("np,npij->nij", self.theta[scenarios], per_feature))
+        return torch.cat(parts)
+
+    def weight_scale(self, rows: Tensor) -> Tensor:
+        """(n,) sum_j |theta_j| of the rows' scenarios (1 where theta is 0), rows (n,) int64.
+
+        Each normalised feature spans [0, 1] over the training steps, so this is how much one
+        step's reward varies there: the scale of the "weights" gradient test.
+        """
+        theta = self.theta if self.theta.dim() == 1 else self.theta[rows % self.n]
+        scale = theta.abs().sum(dim=-1).expand(rows.shape)
+        return torch.where(scale > 0, scale, torch.ones_like(scale))
+
+    def grad_scale(self, rows: Tensor, grad_test: str) -> Tensor | None:
+        """The optimisers' ``grad_scale`` (n,) of ``grad_test`` for ``rows``; None = relative."""
+        return self.weight_scale(rows) if grad_test == "weights" else None
+
 
 def _optimise(
-    scene: ScenarioBatch, reward: LinearReward, config: PlannerConfig, theta: Tensor | None
+    scene: ScenarioBatch,
+    reward: LinearReward,
+    config: PlannerConfig,
+    theta: Tensor | None,
+    init: Tensor | None,
 ) -> PlanResult:
-    """Plan one chunk: all starts stacked into one batch of len(starts) * N rows."""
+    """Plan one chunk: all starts stacked into one batch of len(starts) * N rows, or the
+    given initial actions ``init`` (N, K, 2) as the only start."""
     n, k = scene.num_scenarios, scene.horizon
-    u0 = torch.cat([start_actions(scene, s) for s in config.starts]).reshape(-1, 2 * k)
+    starts = config.starts if init is None else (INIT_START,)
+    if init is None:
+        u0 = torch.cat([start_actions(scene, s) for s in starts]).reshape(-1, 2 * k)
+    else:
+        u0 = init.reshape(n, 2 * k)
     objective = ScenarioObjective(scene, reward, theta)
+    grad_scale = objective.grad_scale(torch.arange(len(u0), device=u0.device), config.grad_test)
     if config.method == "lbfgs":
+        rows = torch.arange(len(u0), device=u0.device)
         out = lbfgs_maximise(
             objective,
             u0,
+            _hessian(objective, config, rows) if config.preconditioner == "hessian" else None,
             max_iter=config.max_iter,
             history=config.history,
             grad_tol=config.grad_tol,
             line_search=config.line_search,
             max_line_search=config.max_line_search,
             row_indexed=True,
+            grad_scale=grad_scale,
+            precondition_after=config.precondition_after,
+            precondition_every=config.precondition_every,
         )
-        polished = _polish(objective, out, config)
+        polished = _polish(objective, out, config, grad_scale)
     else:
         out = newton_maximise(
             objective,
             u0,
+            _hessian(objective, config, torch.arange(len(u0), device=u0.device)),
             max_iter=config.max_iter,
             grad_tol=config.grad_tol,
             max_line_search=config.max_line_search,
             row_indexed=True,
+            grad_scale=grad_scale,
         )
         polished = torch.zeros_like(out.converged)
-    best = _best_start(out, n, len(config.starts))
+    best = _best_start(out, n, len(starts))
     pick = best * n + torch.arange(n, device=best.device)
     actions = out.x[pick].view(n, k, 2)
     x0 = scene.ego_states[:, 0].to(actions)
@@ -255,15 +364,21 @@ def _optimise(
         evaluations=out.evaluations[pick],
         grad_norm=out.grad_norm[pick],
         relative_grad=out.relative_grad[pick],
+        scaled_grad=out.scaled_grad[pick],
         converged=out.converged[pick],
         status=out.status[pick],
         polished=polished[pick],
         start=best,
-        starts=config.starts,
+        starts=starts,
     )
 
 
-def _polish(objective: ScenarioObjective, out: OptimResult, config: PlannerConfig) -> Tensor:
+def _polish(
+    objective: ScenarioObjective,
+    out: OptimResult,
+    config: PlannerConfig,
+    grad_scale: Tensor | None,
+) -> Tensor:
     """Finish the unconverged finite rows of ``out`` by damped Newton, in place; (rows,) mask."""
     todo = ~out.converged & (out.status != Status.NON_FINITE)
     if config.polish_iter == 0 or not todo.any():
@@ -273,17 +388,26 @@ def _polish(objective: ScenarioObjective, out: OptimResult, config: PlannerConfi
     newton = newton_maximise(
         lambda u, sub: objective(u, rows[sub]),
         out.x[rows],
+        _hessian(objective, config, rows),
         max_iter=config.polish_iter,
         grad_tol=config.grad_tol,
         max_line_search=config.max_line_search,
         row_indexed=True,
+        grad_scale=None if grad_scale is None else grad_scale[rows],
     )
     # Newton's line search only accepts increases, so the polished point is never worse
-    for name in ("x", "value", "grad_norm", "relative_grad", "converged", "status"):
+    for name in ("x", "value", "grad_norm", "relative_grad", "scaled_grad", "converged", "status"):
         getattr(out, name)[rows] = getattr(newton, name)
     out.iterations[rows] += newton.iterations
     out.evaluations[rows] += newton.evaluations
     return todo
+
+
+def _hessian(objective: ScenarioObjective, config: PlannerConfig, rows: Tensor) -> Hessian:
+    """Newton's Hessian callback on the objective's ``rows`` (its ``sub`` index into them)."""
+    if config.hessian == "assembly":
+        return lambda u, sub: objective.hessian(u, rows[sub])
+    return autograd_hessian(lambda u, sub: objective(u, rows[sub]), row_indexed=True)
 
 
 def _best_start(out: OptimResult, n: int, n_starts: int) -> Tensor:
@@ -301,16 +425,25 @@ def plan(
     reward: LinearReward,
     config: PlannerConfig,
     theta: Tensor | None = None,
+    init: Tensor | None = None,
 ) -> PlanResult:
     """Maximise ``reward.total`` over the actions of every scenario of ``scene``.
 
     ``theta`` (N, p), optional: one weight vector per scenario in place of ``reward.theta``
     (the reward's features and normaliser are kept), so that many rewards plan in one batch.
-    Runs on the device of the scene's tensors, in float64. Returns a :class:`PlanResult` with
-    N = ``len(scene)`` rows, in the scene's order.
+    ``init`` (N, K, 2), optional: initial actions, the only start in place of
+    ``config.starts`` (``PlanResult.starts`` is then ("init",)), to warm-start from earlier
+    plans, e.g. those under nearby weights; a plan that already passes the gradient test takes
+    0 iterations. Runs on the device of the scene's tensors, in float64. Returns a
+    :class:`PlanResult` with N = ``len(scene)`` rows, in the scene's order.
     """
     scene = scene.to(dtype=torch.float64)
     n = scene.num_scenarios
+    if init is not None:
+        expected = (n, scene.horizon, 2)
+        if tuple(init.shape) != expected:
+            raise ConfigError(f"init has shape {tuple(init.shape)}, expected {expected}")
+        init = init.detach().to(device=scene.ego_states.device, dtype=torch.float64)
     size = config.chunk_size or max(n, 1)
     parts = [
         _optimise(
@@ -318,6 +451,7 @@ def plan(
             reward,
             config,
             None if theta is None else theta[i : i + size],
+            None if init is None else init[i : i + size],
         )
         for i in range(0, max(n, 1), size)
     ]
@@ -327,12 +461,16 @@ def plan(
         "planned %d scenarios (%s, starts %s): %d converged, median %d iterations",
         n,
         config.method,
-        ",".join(config.starts),
+        ",".join(result.starts),
         n_ok,
         int(result.iterations.median()) if n else 0,
     )
     if n_ok < n:
         log.warning(
-            "%d of %d plans did not reach relative gradient %.1e", n - n_ok, n, config.grad_tol
+            "%d of %d plans did not pass the %s gradient test at %.1e",
+            n - n_ok,
+            n,
+            config.grad_test,
+            config.grad_tol,
         )
     return result
