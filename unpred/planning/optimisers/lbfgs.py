@@ -81,12 +81,14 @@ class _Metric:
     """Per-row Cholesky factors of the preconditioner H0^-1 = -H + lam I (see the module
     docstring); ``factors`` caches its gather, since the running rows rarely change."""
 
-    def __init__(self, hessian: Hessian, row_indexed: bool, after: int, every: int, n: int, x):
+    def __init__(
+        self, hessian: Hessian, row_indexed: bool, after: int, every: int, n: int, x: Tensor
+    ):
         self.hessian, self.row_indexed, self.after, self.every = hessian, row_indexed, after, every
         self.on = torch.zeros(n, dtype=torch.bool, device=x.device)
         self.at = torch.full((n,), -1, dtype=torch.long, device=x.device)  # -1: never computed
         self.chol: Tensor | None = None
-        self._cached: tuple[Tensor, Tensor] | None = None
+        self._cached: tuple[Tensor, tuple[Tensor, Tensor | None]] | None = None
 
     def refresh(self, rows: Tensor, x: Tensor, iterations: Tensor) -> Tensor:
         """Compute the metric of the ``rows`` that are due; returns those rows."""
@@ -104,7 +106,7 @@ class _Metric:
         self._cached = None
         return new
 
-    def factors(self, rows: Tensor) -> tuple[Tensor, Tensor]:
+    def factors(self, rows: Tensor) -> tuple[Tensor, Tensor | None]:
         """(mask (n,) of the ``rows`` with a metric, their factors (mask.sum(), D, D))."""
         if self._cached is not None and torch.equal(self._cached[0], rows):
             return self._cached[1]
@@ -198,9 +200,9 @@ def lbfgs_maximise(
             d = torch.where(restart[:, None], -gr, d)
             gtd = torch.where(restart, -(gr * gr).sum(-1), gtd)
         fresh = rho[rows, -1] == 0
-        # without history or metric the step has the gradient's size, so the first trial
-        # moves by at most 1; with either it is a quasi-Newton step, whose natural length is 1
-        plain = fresh & ~on
+        # without history or metric (or after a restart) the step has the gradient's size, so
+        # the first trial moves by at most 1; otherwise it is a quasi-Newton step, of length 1
+        plain = (fresh & ~on) | restart
         t0 = torch.where(plain, (1.0 / d.norm(dim=-1)).clamp(max=1.0), torch.ones_like(gtd))
 
         def evaluate(x_sub: Tensor, sub: Tensor, rows=rows) -> tuple[Tensor, Tensor]:
