@@ -321,9 +321,9 @@ def _optimise(
     else:
         u0 = init.reshape(n, 2 * k)
     objective = ScenarioObjective(scene, reward, theta)
-    grad_scale = objective.grad_scale(torch.arange(len(u0), device=u0.device), config.grad_test)
+    rows = torch.arange(len(u0), device=u0.device)
+    grad_scale = objective.grad_scale(rows, config.grad_test)
     if config.method == "lbfgs":
-        rows = torch.arange(len(u0), device=u0.device)
         out = lbfgs_maximise(
             objective,
             u0,
@@ -343,7 +343,7 @@ def _optimise(
         out = newton_maximise(
             objective,
             u0,
-            _hessian(objective, config, torch.arange(len(u0), device=u0.device)),
+            _hessian(objective, config, rows),
             max_iter=config.max_iter,
             grad_tol=config.grad_tol,
             max_line_search=config.max_line_search,
