@@ -1,0 +1,423 @@
+"""The maximum-likelihood theta >= 0 of the Laplace model at the planner's optimum:
+:func:`fit_optimum` (docs/method/optimum.md).
+
+Notation as in :mod:`unpred.irl.optimum.likelihood`: N scenarios, p features, theta (p,).
+The outer solver is projected Fisher scoring with a secant correction; the planner is the
+inner solver.
+
+Why Fisher scoring: every evaluation of the likelihood re-plans all N scenarios, so the count
+of outer iterations is what costs. The Fisher information I = sum_n I_n is positive
+semidefinite by construction (a sum of Gram matrices), comes with the score at little extra
+cost, is the expected curvature of this Gaussian likelihood and gives the standard errors at
+the end. Where the observed curvature differs from it (few scenarios, strongly non-quadratic
+features: factors of 2 seen at N = 60), plain scoring converges only linearly, so by default
+the curvature is I + S with S learnt from the steps by NL2SOL's structured secant update
+(``curvature``); S is used only while I + S is positive definite. A quasi-Newton method
+without I (L-BFGS-B) would need tens of iterations, each with line-search re-plans.
+
+One start, from theta_0:
+1. Cold plans at theta_0 (the planner's own starts), polished by Newton; theta_0 rescaled to
+   its best scale in closed form (u* does not depend on the scale).
+2. Repeat: scores and Fisher at theta; free weights F = {theta_j > 0 or dL/dtheta_j > 0};
+   step d_F = (I + S)_FF^-1 grad_F (0 elsewhere); stop when the plain Fisher step
+   I_FF^-1 grad_F is below ``step_tol`` standard errors in every weight. Otherwise try
+   theta + t d projected on theta >= 0 for t = 1, 1/2, ..., planning warm from the current
+   plans moved by their first-order change du*/dtheta, until sum_n L_n over the scenarios
+   used at both points rises by at least ``sufficient_increase`` t grad^T d and no plan moved
+   by more than ``switch_distance`` (a switch of local optimum, where the likelihood jumps;
+   after ``switch_halvings`` halvings a switching step is taken too, counted, and S reset);
+   rescale to the best scale.
+3. With ``cold_check``, plan cold once more at the final theta and count the scenarios whose
+   continued plan is not the planner's own there (continuation can leave the branch of local
+   optima that the planner's starts lead to).
+The likelihood is not concave in theta: a second start (``extra_start``) runs the same way and
+the start with the higher likelihood (over the scenarios both use; with the cold plans where
+``cold_check``) is kept; both are reported.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from unpred.data.scenarios import ScenarioBatch
+from unpred.irl.optimum.likelihood import best_scale
+from unpred.irl.optimum.objective import OptimumObjective, OptimumPoint
+from unpred.irl.optimum.planning import switched
+from unpred.irl.optimum.result import OptimumConfig, OptimumResult
+from unpred.irl.result import kkt_residuals, standard_errors
+from unpred.planning.planner import PlannerConfig
+from unpred.reward.features import FeatureConfig, FeatureNormaliser
+from unpred.utils.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class StartRun:
+    """Where one start ended: its final point, counts and history."""
+
+    name: str
+    theta_start: list[float]
+    point: OptimumPoint
+    iterations: int
+    status: str
+    message: str
+    step_se: float
+    n_switched: int
+    history: list[dict[str, Any]] = field(default_factory=list)
+    cold: OptimumPoint | None = None  # cold plans at the final theta (``cold_check``)
+    n_cold_differs: int = 0
+
+
+def _best_scale(point: OptimumPoint) -> float:
+    return best_scale(point.q, point.used, point.actions.shape[1] * 2)
+
+
+def secant_correction(correction: Tensor, s: Tensor, y: Tensor, info: Tensor) -> Tensor:
+    """The correction S (p, p) of the Fisher information after a step, so that the curvature
+    I + S satisfies the secant condition (I + S) s = y (the structured update of NL2SOL,
+    Dennis, Gay & Welsch 1981).
+
+    s: (p,) the step in theta; y: (p,) minus the change of the summed score along it; info:
+    (p, p) the Fisher information at the new point. S is first shrunk by NL2SOL's sizing
+    factor min(1, |s^T y#| / |s^T S s|), y# = y - I s. A pair with s^T y <= 0 (no concave
+    curvature along s) leaves S as it is.
+    """
+    ys = float(y @ s)
+    if not ys > 1e-12 * float(y.norm() * s.norm()):
+        return correction
+    y_sharp = y - info @ s
+    curved = float(s @ correction @ s)
+    if curved != 0.0:
+        correction = correction * min(1.0, abs(float(s @ y_sharp)) / abs(curved))
+    r = y_sharp - correction @ s
+    update = (torch.outer(r, y) + torch.outer(y, r)) / ys - float(r @ s) * torch.outer(y, y) / ys**2
+    return correction + update
+
+
+def fisher_step_size(theta: Tensor, grad: Tensor, info: Tensor) -> float:
+    """max_j |(I_FF^-1 grad_F)_j| / se_j over the free weights: how far, in standard errors,
+    a Fisher-scoring step would move theta (p,); grad (p,), info (p, p). 0 with no free
+    weight, inf where I is singular."""
+    step, se, free = ascent_step(theta, grad, info)
+    if not bool(free.any()):
+        return 0.0
+    return float((step[free].abs() / se[free]).max())
+
+
+def ascent_step(
+    theta: Tensor, grad: Tensor, info: Tensor, correction: Tensor | None = None
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Projected scoring step on theta >= 0 with the curvature I (+ S where given and positive
+    definite on the free weights).
+
+    theta, grad: (p,); info: (p, p) summed Fisher information; correction: (p, p) S. Returns
+    (step (p,), standard errors (p,) of the free weights from I alone (inf where I is
+    singular, nan for weights held at 0), free (p,) bool). Free: theta_j > 0 or
+    dL/dtheta_j > 0; the others do not move.
+    """
+    free = (theta > 0) | (grad > 0)
+    step = torch.zeros_like(theta)
+    se = torch.full_like(theta, math.nan)
+    idx = torch.nonzero(free).flatten()
+    if idx.numel() == 0:
+        return step, se, free
+    block = info[idx][:, idx]
+    try:
+        cov = torch.linalg.inv(block)
+        se[idx] = torch.sqrt(torch.clamp(torch.diagonal(cov), min=0.0))
+    except torch.linalg.LinAlgError:
+        cov = None
+        se[idx] = math.inf
+    curvature = block
+    if correction is not None:
+        corrected = block + correction[idx][:, idx]
+        if bool(torch.linalg.cholesky_ex(corrected)[1] == 0):
+            curvature = corrected
+    if curvature is block and cov is not None:
+        step[idx] = cov @ grad[idx]
+    else:
+        step[idx] = torch.linalg.lstsq(curvature, grad[idx]).solution
+    return step, se, free
+
+
+def _summary(point: OptimumPoint) -> dict[str, Any]:
+    return {
+        "theta": point.theta.tolist(),
+        "log_likelihood": point.log_likelihood(),
+        "n_used": int(point.used.sum()),
+        "n_saddle": int((point.converged & ~point.strict).sum()),
+        "n_not_converged": int((~point.converged).sum()),
+    }
+
+
+def run_start(
+    objective: OptimumObjective,
+    theta0: Tensor,
+    name: str,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> StartRun:
+    """Fisher scoring from ``theta0`` (module docstring); the plans start cold."""
+    config = objective.config
+    point = objective.at(theta0)
+    if not bool(point.used.any()):
+        why = "no plan at the start is a converged strict maximum"
+        return StartRun(name, theta0.tolist(), point, 0, "no_demonstrations", why, math.nan, 0)
+    point = objective.differentiate(point.rescaled(_best_scale(point)))
+    history: list[dict[str, Any]] = []
+    status, message, step_se, n_switched = "not_converged", "maximum iterations", math.inf, 0
+    iterations = 0
+    p = point.theta.shape[0]
+    correction = torch.zeros(p, p, dtype=torch.float64) if config.curvature != "fisher" else None
+    for iteration in range(config.max_iter + 1):
+        grad, info = point.grad.sum(0), point.fisher.sum(0)
+        step, se, _ = ascent_step(point.theta, grad, info, correction)
+        # Convergence is judged on the plain Fisher step: a secant correction learnt across a
+        # kink of the likelihood could make the corrected steps small far from the maximum.
+        step_se = fisher_step_size(point.theta, grad, info)
+        entry = {"iteration": iteration, "start": name, **_summary(point), "step_se": step_se}
+        history.append(entry)
+        if callback is not None:
+            callback(entry)
+        if step_se < config.step_tol:
+            status, message = "converged", f"step below {config.step_tol:g} standard errors"
+            break
+        if iteration == config.max_iter:
+            break
+        slope = float(grad @ step)
+        t, accepted, trials, jumps = 1.0, None, 0, 0
+        for halving in range(config.max_halvings + 1):
+            trials += 1
+            trial_theta = torch.clamp(point.theta + t * step, min=0.0)
+            trial = objective.at(trial_theta, init=point.predicted_actions(trial_theta))
+            common = point.used & trial.used
+            gain = trial.log_likelihood(common) - point.log_likelihood(common)
+            moved = switched(objective.scene, point.actions, trial.actions, config.switch_distance)
+            jumps = int((moved & common).sum())
+            # A step that makes plans jump leaves the smooth piece of the likelihood the
+            # scores describe: shorter steps first, a jump only where they all jump too.
+            smooth = jumps == 0 or halving >= config.switch_halvings
+            if gain >= config.sufficient_increase * t * slope and bool(common.any()) and smooth:
+                accepted = trial
+                break
+            t *= 0.5
+        if accepted is None:
+            message = f"no increase along the step after {config.max_halvings} halvings"
+            break
+        n_switched += jumps
+        if jumps:
+            log.info("%s start, iteration %d: %d plans switched local optimum", name,
+                     iteration + 1, jumps)  # fmt: skip
+        history[-1].update(step_length=t, trials=trials, n_switched=jumps)
+        previous = point
+        point = objective.differentiate(accepted.rescaled(_best_scale(accepted)))
+        iterations += 1
+        if correction is not None:
+            if jumps:  # the likelihood jumped with those plans: no curvature to learn from
+                correction.zero_()
+            else:
+                correction = secant_correction(
+                    correction,
+                    point.theta - previous.theta,
+                    previous.grad.sum(0) - point.grad.sum(0),
+                    point.fisher.sum(0),
+                )
+    return StartRun(name, theta0.tolist(), point, iterations, status, message, step_se,
+                    n_switched, history)  # fmt: skip
+
+
+def _start_directions(theta_init: Tensor, config: OptimumConfig) -> list[tuple[str, Tensor]]:
+    starts = [("given", theta_init)]
+    if config.extra_start == "uniform":
+        uniform = torch.ones_like(theta_init)
+        cosine = float(theta_init @ uniform / (theta_init.norm() * uniform.norm()))
+        if cosine < 1.0 - 1e-12:
+            starts.append(("uniform", uniform))
+    return starts
+
+
+def fit_optimum(
+    scene: ScenarioBatch,
+    features: Sequence[str],
+    feature_config: FeatureConfig,
+    normaliser: FeatureNormaliser,
+    theta_init: Tensor | np.ndarray | Sequence[float],
+    config: OptimumConfig | None = None,
+    planner: PlannerConfig | None = None,
+    callback: Callable[[dict[str, Any]], None] | None = None,
+) -> OptimumResult:
+    """Maximum-likelihood theta >= 0 of the Laplace model at the planner's optimum.
+
+    Args:
+        scene: N scenarios; their ego actions (N, K, 2) are the demonstrations.
+        features: the p feature names, in the order of theta.
+        feature_config, normaliser: the features' hyperparameters and normalisation.
+        theta_init: (p,) >= 0 start, e.g. the paper's estimate (``fit_irl``'s theta).
+        config: settings; None for the defaults.
+        planner: the planner's settings for the cold plans and the warm L-BFGS; None for the
+            defaults.
+        callback: called with each history entry.
+
+    Returns:
+        OptimumResult (method "optimum").
+    """
+    config = config or OptimumConfig()
+    planner = planner or PlannerConfig()
+    features = tuple(features)
+    theta_init = torch.as_tensor(theta_init, dtype=torch.float64).reshape(-1)
+    if theta_init.shape != (len(features),):
+        raise ConfigError(
+            f"theta_init has {theta_init.numel()} values for {len(features)} features"
+        )
+    finite = bool(torch.isfinite(theta_init).all())
+    if not finite or bool((theta_init < 0).any()) or float(theta_init.sum()) <= 0:
+        raise ConfigError(f"theta_init must be finite, >= 0, not all 0: {theta_init.tolist()}")
+    tick = time.perf_counter()
+    objective = OptimumObjective(scene, features, feature_config, normaliser, config, planner)
+    runs = [
+        run_start(objective, theta0, name, callback)
+        for name, theta0 in _start_directions(theta_init, config)
+    ]
+    if config.cold_check:
+        for run in runs:
+            if run.status != "no_demonstrations":
+                cold_check(objective, run)
+    kept = _pick(runs)
+    timing = {**objective.timing.as_dict(), "total": time.perf_counter() - tick}
+    return _result(objective, runs, kept, features, timing)
+
+
+def cold_check(objective: OptimumObjective, run: StartRun) -> None:
+    """Plan cold at the run's final theta (the planner's own starts, as the pipeline does)
+    and count the plans that differ from the continued ones by more than
+    ``switch_distance``: continuation can leave the branch the planner would pick."""
+    cold = objective.at(run.point.theta)
+    moved = switched(
+        objective.scene, run.point.actions, cold.actions, objective.config.switch_distance
+    )
+    run.cold = cold
+    run.n_cold_differs = int((moved & run.point.used).sum())
+    if run.n_cold_differs:
+        log.warning(
+            "%s start: %d of %d continued plans differ from the planner's own at the final theta",
+            run.name,
+            run.n_cold_differs,
+            int(run.point.used.sum()),
+        )
+
+
+def _pick(runs: list[StartRun]) -> StartRun:
+    """The run with the higher likelihood over the scenarios every run uses, with the cold
+    plans at its final theta where there are (the planner's optimum by definition)."""
+    usable = [r for r in runs if r.status != "no_demonstrations"] or runs
+
+    def final(r: StartRun) -> OptimumPoint:
+        return r.cold if r.cold is not None else r.point
+
+    common = final(usable[0]).used.clone()
+    for r in usable[1:]:
+        common &= final(r).used
+    return max(usable, key=lambda r: final(r).log_likelihood(common))
+
+
+def _result(
+    objective: OptimumObjective,
+    runs: list[StartRun],
+    kept: StartRun,
+    features: tuple[str, ...],
+    timing: dict[str, float],
+) -> OptimumResult:
+    point = kept.point
+    n_total = objective.n
+    p = len(features)
+    starts = [
+        {
+            "start": r.name,
+            "theta_start": r.theta_start,
+            **_summary(r.point),
+            "iterations": r.iterations,
+            "status": r.status,
+            "message": r.message,
+            "n_switched": r.n_switched,
+            "log_likelihood_cold": r.cold.log_likelihood() if r.cold is not None else math.nan,
+            "n_cold_differs": r.n_cold_differs,
+            "kept": r is kept,
+        }
+        for r in runs
+    ]
+    history = [entry for r in runs for entry in r.history]
+    saddle = point.converged & ~point.strict
+    reasons = ((~point.converged, "plan not converged"), (saddle, "plan not a strict maximum"))
+    excluded = [
+        {"index": int(i), "reason": reason}
+        for mask, reason in reasons
+        for i in torch.nonzero(mask).flatten().tolist()
+    ]
+    n_saddle = int(saddle.sum())
+    n_used = int(point.used.sum())
+    base = dict(
+        method="optimum",
+        regularisation="none",
+        theta_r=0.0,
+        n_total=n_total,
+        n_used=n_used,
+        excluded=excluded,
+        n_saddle=n_saddle,
+        n_not_converged=int((~point.converged).sum()),
+        n_not_negative_definite=n_saddle,
+        feature_names=list(features),
+        starts=starts,
+        history=history,
+        timing=timing,
+        iterations=kept.iterations,
+        n_switched=kept.n_switched,
+        n_cold_differs=kept.n_cold_differs,
+        log_likelihood_cold=kept.cold.log_likelihood() if kept.cold is not None else math.nan,
+        step_se=kept.step_se,
+    )
+    if kept.status == "no_demonstrations":
+        return OptimumResult(status=kept.status, message=kept.message, log_likelihood=math.nan,
+                             theta=[math.nan] * p, **base)  # fmt: skip
+    theta = point.theta.numpy()
+    grad = point.grad.sum(0).numpy()
+    info = point.fisher.sum(0).numpy()
+    kkt, kkt_scaled = kkt_residuals(theta, grad, n_used)
+    base["score"] = [float(v) for v in grad]
+    hessian = np.zeros((p + 1, p + 1))
+    hessian[:p, :p] = -info
+    se, at_bound, info_free, covariance = standard_errors(theta, hessian)
+    condition = math.nan
+    if info_free.size:
+        d = np.sqrt(np.clip(np.diag(info_free), 1e-300, None))
+        eig = np.linalg.eigvalsh(info_free / np.outer(d, d))
+        condition = float(eig[-1] / eig[0]) if eig[0] > 0 else math.inf
+    residual = (objective.demonstrations - point.actions)[point.used]
+    rms = float(residual.pow(2).mean().sqrt()) if n_used else math.nan
+    message = kept.message
+    if len(runs) > 1:
+        message += f" (kept the {kept.name} start of {len(runs)})"
+    return OptimumResult(
+        status=kept.status,
+        message=message,
+        log_likelihood=point.log_likelihood(),
+        theta=[float(v) for v in theta],
+        kkt_residual=kkt,
+        kkt_residual_scaled=kkt_scaled,
+        standard_errors=se,
+        covariance=covariance,
+        at_bound=at_bound,
+        information_condition=condition,
+        collinearity_warning=bool(condition > 1e8),
+        newton_step_rms=rms,
+        fisher=info.tolist(),
+        **base,
+    )
