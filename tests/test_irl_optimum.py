@@ -364,7 +364,10 @@ def known_answer():
     drawn = with_ego_actions(scene, draws.actions.view(n, k, 2))
     ok = draws.negative_definite
     paper = fit_irl(draws.G[ok], draws.Hs[ok], feature_names=features)
-    result = fit_optimum(drawn, features, config, norm, paper.theta, OptimumConfig())
+    # One start here (the second is tested on its own below): the paper's estimate.
+    result = fit_optimum(
+        drawn, features, config, norm, paper.theta, OptimumConfig(extra_start="none")
+    )
     return theta, paper, result
 
 
@@ -376,9 +379,7 @@ def test_fit_recovers_theta_star_within_its_standard_errors(known_answer):
     se = torch.tensor(result.standard_errors, dtype=F64)
     z = (torch.tensor(result.theta, dtype=F64) - theta) / se
     assert float(z.abs().max()) < 3.0, z
-    assert {s["start"] for s in result.starts} == {"given", "uniform"}
-    kept = [s for s in result.starts if s["kept"]]
-    assert len(kept) == 1 and kept[0]["log_likelihood"] == pytest.approx(result.log_likelihood)
+    assert [s["start"] for s in result.starts] == ["given"] and result.starts[0]["kept"]
     assert set(result.timing) == {"planning", "derivatives", "likelihood", "total"}
     assert result.to_dict()["method"] == "optimum"
 
@@ -395,6 +396,20 @@ def test_fit_is_a_stationary_point_of_its_likelihood(known_answer):
     # is negligible next to the sampling noise of the log-likelihood (order p / 2).
     assert all(t > 0 for t in result.theta)
     assert float(score @ torch.linalg.solve(info, score)) < 1e-4
+
+
+def test_both_starts_are_reported_and_the_better_one_kept(world):
+    drawn, config, norm, theta, _ = world
+    settings = OptimumConfig(max_iter=2)
+    result = fit_optimum(drawn, FEATURE_NAMES, config, norm, theta, settings)
+    assert [s["start"] for s in result.starts] == ["given", "uniform"]
+    assert [s["theta_start"] for s in result.starts] == [theta.tolist(), [1.0] * 7]
+    (kept,) = [s for s in result.starts if s["kept"]]
+    other = [s for s in result.starts if not s["kept"]][0]
+    assert kept["log_likelihood"] >= other["log_likelihood"]  # both use all 5 scenarios here
+    assert result.theta == kept["theta"] and result.log_likelihood == kept["log_likelihood"]
+    assert {h["start"] for h in result.history} == {"given", "uniform"}
+    assert all(math.isfinite(s["log_likelihood_cold"]) for s in result.starts)
 
 
 # ------------------------------------------------------------------ solver pieces, config

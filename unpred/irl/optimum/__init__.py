@@ -14,10 +14,11 @@ from unpred.irl.optimum.likelihood import (
 )
 from unpred.irl.optimum.objective import OptimumObjective, OptimumPoint
 from unpred.irl.optimum.planning import TightPlans, tight_plans
-from unpred.irl.optimum.result import EXTRA_STARTS, OptimumConfig, OptimumResult
+from unpred.irl.optimum.result import EXTRA_STARTS, INITIAL_PLANS, OptimumConfig, OptimumResult
 
 __all__ = [
     "EXTRA_STARTS",
+    "INITIAL_PLANS",
     "OptimumConfig",
     "OptimumEval",
     "OptimumObjective",

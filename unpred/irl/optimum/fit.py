@@ -16,8 +16,11 @@ the curvature is I + S with S learnt from the steps by NL2SOL's structured secan
 without I (L-BFGS-B) would need tens of iterations, each with line-search re-plans.
 
 One start, from theta_0:
-1. Cold plans at theta_0 (the planner's own starts), polished by Newton; theta_0 rescaled to
-   its best scale in closed form (u* does not depend on the scale).
+1. Plans at theta_0 (``initial_plans``: by default, per scenario, the better by L_n of the
+   planner's own plan and the local optimum the planner's L-BFGS reaches from the
+   demonstration; a scenario has several local optima, and the planner's starts may pick one
+   far from the demonstration's), polished by Newton; theta_0 rescaled to its best scale in
+   closed form (u* does not depend on the scale).
 2. Repeat: scores and Fisher at theta; free weights F = {theta_j > 0 or dL/dtheta_j > 0};
    step d_F = (I + S)_FF^-1 grad_F (0 elsewhere); stop when the plain Fisher step
    I_FF^-1 grad_F is below ``step_tol`` standard errors in every weight. Otherwise try
@@ -28,11 +31,11 @@ One start, from theta_0:
    after ``switch_halvings`` halvings a switching step is taken too, counted, and S reset);
    rescale to the best scale.
 3. With ``cold_check``, plan cold once more at the final theta and count the scenarios whose
-   continued plan is not the planner's own there (continuation can leave the branch of local
-   optima that the planner's starts lead to).
+   continued plan is not the planner's own there (a diagnostic: continuation, and the
+   initial plans, can be on another branch of local optima than the planner's starts).
 The likelihood is not concave in theta: a second start (``extra_start``) runs the same way and
-the start with the higher likelihood (over the scenarios both use; with the cold plans where
-``cold_check``) is kept; both are reported.
+the start with the higher likelihood (over the scenarios both use) is kept; both are
+reported.
 """
 
 from __future__ import annotations
@@ -168,7 +171,7 @@ def run_start(
 ) -> StartRun:
     """Fisher scoring from ``theta0`` (module docstring); the plans start cold."""
     config = objective.config
-    point = objective.at(theta0)
+    point = initial_point(objective, theta0)
     if not bool(point.used.any()):
         why = "no plan at the start is a converged strict maximum"
         return StartRun(name, theta0.tolist(), point, 0, "no_demonstrations", why, math.nan, 0)
@@ -233,6 +236,24 @@ def run_start(
                 )
     return StartRun(name, theta0.tolist(), point, iterations, status, message, step_se,
                     n_switched, history)  # fmt: skip
+
+
+def initial_point(objective: OptimumObjective, theta: Tensor) -> OptimumPoint:
+    """The plans a start begins from (``initial_plans``): the planner's own, the planner's
+    L-BFGS from each demonstration, or per scenario the better of the two by L_n."""
+    how = objective.config.initial_plans
+    if how == "demonstration":
+        return objective.at(theta, init=objective.demonstrations, lbfgs_first=True)
+    own = objective.at(theta)
+    if how == "planner":
+        return own
+    near = objective.at(theta, init=objective.demonstrations, lbfgs_first=True)
+    better = near.used & (~own.used | (near.value > own.value))
+    log.info("start plans: %d of %d scenarios from the demonstration's local optimum",
+             int(better.sum()), objective.n)  # fmt: skip
+    actions = torch.where(better[:, None, None], near.actions, own.actions)
+    converged = torch.where(better, near.converged, own.converged)
+    return objective.evaluate(theta, actions, converged)
 
 
 def _start_directions(theta_init: Tensor, config: OptimumConfig) -> list[tuple[str, Tensor]]:
@@ -316,17 +337,12 @@ def cold_check(objective: OptimumObjective, run: StartRun) -> None:
 
 
 def _pick(runs: list[StartRun]) -> StartRun:
-    """The run with the higher likelihood over the scenarios every run uses, with the cold
-    plans at its final theta where there are (the planner's optimum by definition)."""
+    """The run with the higher likelihood over the scenarios every run uses."""
     usable = [r for r in runs if r.status != "no_demonstrations"] or runs
-
-    def final(r: StartRun) -> OptimumPoint:
-        return r.cold if r.cold is not None else r.point
-
-    common = final(usable[0]).used.clone()
+    common = usable[0].point.used.clone()
     for r in usable[1:]:
-        common &= final(r).used
-    return max(usable, key=lambda r: final(r).log_likelihood(common))
+        common &= r.point.used
+    return max(usable, key=lambda r: r.point.log_likelihood(common))
 
 
 def _result(

@@ -146,8 +146,11 @@ class OptimumObjective:
             chunk_size=self.config.chunk_size,
         )
 
-    def at(self, theta: Tensor, init: Tensor | None = None) -> OptimumPoint:
-        """Plans at theta (cold, or warm from ``init`` (N, K, 2)) and every L_n."""
+    def at(
+        self, theta: Tensor, init: Tensor | None = None, lbfgs_first: bool = False
+    ) -> OptimumPoint:
+        """Plans at theta (cold, or warm from ``init`` (N, K, 2); see
+        :func:`unpred.irl.optimum.planning.tight_plans`) and every L_n."""
         theta = theta.detach().to(torch.float64)
         tick = time.perf_counter()
         plans = tight_plans(
@@ -157,6 +160,7 @@ class OptimumObjective:
             init,
             grad_tol=self.config.plan_grad_tol,
             newton_iter=self.config.newton_iter,
+            lbfgs_first=lbfgs_first,
         )
         self.timing.planning += time.perf_counter() - tick
         return self.evaluate(theta, plans.actions, plans.converged)

@@ -110,13 +110,16 @@ def tight_plans(
     *,
     grad_tol: float = 1e-10,
     newton_iter: int = 30,
+    lbfgs_first: bool = False,
 ) -> TightPlans:
     """u* of every scenario of ``scene`` under ``reward`` to ``grad_tol``.
 
     Cold (``init`` None): the planner, then Newton. Warm (``init`` (N, K, 2), e.g. the
     previous plans moved by their first-order change du*/dtheta): Newton from ``init``; the
     rows it leaves short of the planner's own ``grad_tol`` get the planner's L-BFGS from where
-    Newton stopped and Newton once more.
+    Newton stopped and Newton once more. ``lbfgs_first``: from ``init``, the planner's L-BFGS
+    and then Newton, the planner's own path from a new start (e.g. each demonstration: L-BFGS's
+    line searches keep it nearer to its start than full Newton steps do).
     """
     scene = scene.to(dtype=torch.float64)
     n, k = scene.num_scenarios, scene.horizon
@@ -136,7 +139,14 @@ def tight_plans(
         newton_its[rows] += out.iterations
         iterations[rows] += out.iterations
 
-    if init is None:
+    if init is not None and lbfgs_first:
+        x = init.detach().to(torch.float64).reshape(n, 2 * k).clone()
+        out = _lbfgs(objective, x, all_rows, planner)
+        x, iterations = out.x.clone(), out.iterations.clone()
+        rows = all_rows[out.status != Status.NON_FINITE]
+        if rows.numel():
+            polish(x, rows)
+    elif init is None:
         start = plan(scene, reward, planner)
         x = start.actions.reshape(n, 2 * k).clone()
         iterations += start.iterations

@@ -9,6 +9,7 @@ from unpred.irl.result import IRLResult
 from unpred.utils.errors import ConfigError
 
 EXTRA_STARTS = ("uniform", "none")
+INITIAL_PLANS = ("best", "planner", "demonstration")
 CURVATURES = ("fisher_secant", "fisher")
 
 
@@ -33,14 +34,17 @@ class OptimumConfig:
       counts as having switched local optimum
     - switch_halvings: halvings during which a step that switches a plan is refused (the
       likelihood jumps there, off the smooth piece the scores describe); later ones accept it
+    - initial_plans: the plans each start begins from, then continued in theta: "best" (per
+      scenario the better by L_n of the planner's own plan and the local optimum the
+      planner's L-BFGS reaches from the demonstration), "planner" (the planner's own starts
+      only: the literal planner's optimum), "demonstration" (from the demonstrations only)
     - extra_start: "uniform" (all weights 1, at their best scale) beside the given start, or
       "none"; the start with the higher likelihood is kept and both are reported
     - block_size: scenarios per pass of the derivatives at the optimum (G, H, the third
       derivatives and the Fisher information: memory about 4 * block_size * p * (2K)^2 * 8
       bytes); larger blocks amortise the per-call cost of the forward-mode passes
     - cold_check: at the end of each start, plan cold at its theta (the planner's own starts)
-      and count the continued plans that differ; the starts are then compared with those
-      plans, the planner's optimum by definition (one more cold plan per start)
+      and count the continued plans that differ (a diagnostic; one more plan per start)
     - chunk_size: scenarios per chunk of the Hessian assemblies inside a block (temporaries
       about 40 * chunk_size * p * (2K)^2 * 8 bytes)
     """
@@ -54,6 +58,7 @@ class OptimumConfig:
     newton_iter: int = 30
     switch_distance: float = 1.0
     switch_halvings: int = 4
+    initial_plans: str = "best"
     extra_start: str = "uniform"
     cold_check: bool = True
     block_size: int = 128
@@ -84,6 +89,11 @@ class OptimumConfig:
         if self.curvature not in CURVATURES:
             raise ConfigError(
                 f"irl.optimum.curvature must be one of {CURVATURES}, got {self.curvature!r}"
+            )
+        if self.initial_plans not in INITIAL_PLANS:
+            raise ConfigError(
+                f"irl.optimum.initial_plans must be one of {INITIAL_PLANS}, got "
+                f"{self.initial_plans!r}"
             )
         if self.extra_start not in EXTRA_STARTS:
             raise ConfigError(
