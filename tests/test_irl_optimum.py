@@ -22,7 +22,12 @@ from unpred.irl.optimum import (
     optimum_value_and_grad,
     sensitivities,
 )
-from unpred.irl.optimum.fit import ascent_step, fisher_step_size, secant_correction
+from unpred.irl.optimum.fit import (
+    ascent_step,
+    fisher_step_size,
+    nearer_branches,
+    secant_correction,
+)
 from unpred.irl.sampling import sample_laplace_demonstrations
 from unpred.planning.planner import PlannerConfig
 from unpred.reward.derivatives import feature_derivatives, local_derivatives
@@ -410,6 +415,22 @@ def test_both_starts_are_reported_and_the_better_one_kept(world):
     assert result.theta == kept["theta"] and result.log_likelihood == kept["log_likelihood"]
     assert {h["start"] for h in result.history} == {"given", "uniform"}
     assert all(math.isfinite(s["log_likelihood_cold"]) for s in result.starts)
+
+
+def test_nearer_branches_only_swap_plans_that_raise_the_likelihood(world):
+    drawn, config, norm, theta, _ = world
+    objective = OptimumObjective(
+        drawn, FEATURE_NAMES, config, norm, OptimumConfig(), PlannerConfig()
+    )
+    # At a theta far from theta* the planner's plans and the demonstrations' branches differ.
+    point = objective.at(theta * torch.linspace(0.2, 3.0, 7, dtype=F64))
+    merged, swapped = nearer_branches(objective, point)
+    assert swapped > 0
+    keep = merged.used & point.used
+    assert bool((merged.value[keep] >= point.value[keep]).all())
+    changed = (merged.actions - point.actions).abs().amax((1, 2)) > 0
+    assert int(changed.sum()) == swapped
+    assert bool((merged.value[changed] > point.value[changed]).all())
 
 
 # ------------------------------------------------------------------ solver pieces, config

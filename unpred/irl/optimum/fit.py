@@ -30,7 +30,12 @@ One start, from theta_0:
    by more than ``switch_distance`` (a switch of local optimum, where the likelihood jumps;
    after ``switch_halvings`` halvings a switching step is taken too, counted, and S reset);
    rescale to the best scale.
-3. With ``cold_check``, plan cold once more at the final theta and count the scenarios whose
+3. With ``initial_plans`` = "best", once a round has stopped, plans nearer their
+   demonstrations are looked for again (the planner's L-BFGS from each demonstration) and
+   swapped in where L_n is higher; then step 2 again, for at most ``branch_rounds`` rounds.
+   A fit from a start whose plans are on wrong branches otherwise stops at a worse local
+   maximum (the gradient cannot see other branches).
+4. With ``cold_check``, plan cold once more at the final theta and count the scenarios whose
    continued plan is not the planner's own there (a diagnostic: continuation, and the
    initial plans, can be on another branch of local optima than the planner's starts).
 The likelihood is not concave in theta: a second start (``extra_start``) runs the same way and
@@ -169,7 +174,7 @@ def run_start(
     name: str,
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> StartRun:
-    """Fisher scoring from ``theta0`` (module docstring); the plans start cold."""
+    """Fisher scoring from ``theta0`` (module docstring)."""
     config = objective.config
     point = initial_point(objective, theta0)
     if not bool(point.used.any()):
@@ -177,65 +182,101 @@ def run_start(
         return StartRun(name, theta0.tolist(), point, 0, "no_demonstrations", why, math.nan, 0)
     point = objective.differentiate(point.rescaled(_best_scale(point)))
     history: list[dict[str, Any]] = []
-    status, message, step_se, n_switched = "not_converged", "maximum iterations", math.inf, 0
-    iterations = 0
+    n_switched, iterations, rounds = 0, 0, 0
     p = point.theta.shape[0]
-    correction = torch.zeros(p, p, dtype=torch.float64) if config.curvature != "fisher" else None
-    for iteration in range(config.max_iter + 1):
-        grad, info = point.grad.sum(0), point.fisher.sum(0)
-        step, se, _ = ascent_step(point.theta, grad, info, correction)
-        # Convergence is judged on the plain Fisher step: a secant correction learnt across a
-        # kink of the likelihood could make the corrected steps small far from the maximum.
-        step_se = fisher_step_size(point.theta, grad, info)
-        entry = {"iteration": iteration, "start": name, **_summary(point), "step_se": step_se}
-        history.append(entry)
-        if callback is not None:
-            callback(entry)
-        if step_se < config.step_tol:
-            status, message = "converged", f"step below {config.step_tol:g} standard errors"
-            break
-        if iteration == config.max_iter:
-            break
-        slope = float(grad @ step)
-        t, accepted, trials, jumps = 1.0, None, 0, 0
-        for halving in range(config.max_halvings + 1):
-            trials += 1
-            trial_theta = torch.clamp(point.theta + t * step, min=0.0)
-            trial = objective.at(trial_theta, init=point.predicted_actions(trial_theta))
-            common = point.used & trial.used
-            gain = trial.log_likelihood(common) - point.log_likelihood(common)
-            moved = switched(objective.scene, point.actions, trial.actions, config.switch_distance)
-            jumps = int((moved & common).sum())
-            # A step that makes plans jump leaves the smooth piece of the likelihood the
-            # scores describe: shorter steps first, a jump only where they all jump too.
-            smooth = jumps == 0 or halving >= config.switch_halvings
-            if gain >= config.sufficient_increase * t * slope and bool(common.any()) and smooth:
-                accepted = trial
+    while True:
+        correction = torch.zeros(p, p, dtype=torch.float64)
+        if config.curvature == "fisher":
+            correction = None
+        status, message, step_se = "not_converged", "maximum iterations", math.inf
+        for round_iteration in range(config.max_iter + 1):
+            grad, info = point.grad.sum(0), point.fisher.sum(0)
+            step, se, _ = ascent_step(point.theta, grad, info, correction)
+            # Convergence is judged on the plain Fisher step: a secant correction learnt
+            # across a kink of the likelihood could make the corrected steps small far from
+            # the maximum.
+            step_se = fisher_step_size(point.theta, grad, info)
+            entry = {"iteration": iterations, "start": name, "round": rounds,
+                     **_summary(point), "step_se": step_se}  # fmt: skip
+            history.append(entry)
+            if callback is not None:
+                callback(entry)
+            if step_se < config.step_tol:
+                status, message = "converged", f"step below {config.step_tol:g} standard errors"
                 break
-            t *= 0.5
-        if accepted is None:
-            message = f"no increase along the step after {config.max_halvings} halvings"
+            if round_iteration == config.max_iter:
+                break
+            accepted, t, trials, jumps = _line_search(objective, point, step, float(grad @ step))
+            if accepted is None:
+                message = f"no increase along the step after {config.max_halvings} halvings"
+                break
+            n_switched += jumps
+            if jumps:
+                log.info("%s start, iteration %d: %d plans switched local optimum", name,
+                         iterations + 1, jumps)  # fmt: skip
+            history[-1].update(step_length=t, trials=trials, n_switched=jumps)
+            previous = point
+            point = objective.differentiate(accepted.rescaled(_best_scale(accepted)))
+            iterations += 1
+            if correction is not None:
+                if jumps:  # the likelihood jumped with those plans: no curvature to learn from
+                    correction.zero_()
+                else:
+                    correction = secant_correction(
+                        correction,
+                        point.theta - previous.theta,
+                        previous.grad.sum(0) - point.grad.sum(0),
+                        point.fisher.sum(0),
+                    )
+        if config.initial_plans != "best" or rounds >= config.branch_rounds:
             break
-        n_switched += jumps
-        if jumps:
-            log.info("%s start, iteration %d: %d plans switched local optimum", name,
-                     iteration + 1, jumps)  # fmt: skip
-        history[-1].update(step_length=t, trials=trials, n_switched=jumps)
-        previous = point
-        point = objective.differentiate(accepted.rescaled(_best_scale(accepted)))
-        iterations += 1
-        if correction is not None:
-            if jumps:  # the likelihood jumped with those plans: no curvature to learn from
-                correction.zero_()
-            else:
-                correction = secant_correction(
-                    correction,
-                    point.theta - previous.theta,
-                    previous.grad.sum(0) - point.grad.sum(0),
-                    point.fisher.sum(0),
-                )
+        merged, swapped = nearer_branches(objective, point)
+        if not swapped:
+            break
+        rounds += 1
+        history[-1].update(branches_swapped=swapped)
+        log.info("%s start: %d plans moved to the branch nearer their demonstration", name,
+                 swapped)  # fmt: skip
+        point = objective.differentiate(merged.rescaled(_best_scale(merged)))
     return StartRun(name, theta0.tolist(), point, iterations, status, message, step_se,
                     n_switched, history)  # fmt: skip
+
+
+def _line_search(
+    objective: OptimumObjective, point: OptimumPoint, step: Tensor, slope: float
+) -> tuple[OptimumPoint | None, float, int, int]:
+    """(accepted point or None, step length, trials, plans switched) along ``step`` (p,)."""
+    config = objective.config
+    t, jumps = 1.0, 0
+    for halving in range(config.max_halvings + 1):
+        trial_theta = torch.clamp(point.theta + t * step, min=0.0)
+        trial = objective.at(trial_theta, init=point.predicted_actions(trial_theta))
+        common = point.used & trial.used
+        gain = trial.log_likelihood(common) - point.log_likelihood(common)
+        moved = switched(objective.scene, point.actions, trial.actions, config.switch_distance)
+        jumps = int((moved & common).sum())
+        # A step that makes plans jump leaves the smooth piece of the likelihood the scores
+        # describe: shorter steps first, a jump only where they all jump too.
+        smooth = jumps == 0 or halving >= config.switch_halvings
+        if gain >= config.sufficient_increase * t * slope and bool(common.any()) and smooth:
+            return trial, t, halving + 1, jumps
+        t *= 0.5
+    return None, t, config.max_halvings + 1, jumps
+
+
+def nearer_branches(objective: OptimumObjective, point: OptimumPoint) -> tuple[OptimumPoint, int]:
+    """``point`` with each plan replaced by the local optimum the planner's L-BFGS reaches
+    from the scenario's demonstration where that has the higher L_n (or the plan is not
+    used); the count of replaced plans. The likelihood at theta can only rise."""
+    near = objective.at(point.theta, init=objective.demonstrations, lbfgs_first=True)
+    margin = 1e-9 * point.value.abs().clamp_min(1.0)
+    better = near.used & (~point.used | (near.value > point.value + margin))
+    swapped = int(better.sum())
+    if not swapped:
+        return point, 0
+    actions = torch.where(better[:, None, None], near.actions, point.actions)
+    converged = torch.where(better, near.converged, point.converged)
+    return objective.evaluate(point.theta, actions, converged), swapped
 
 
 def initial_point(objective: OptimumObjective, theta: Tensor) -> OptimumPoint:
@@ -247,13 +288,10 @@ def initial_point(objective: OptimumObjective, theta: Tensor) -> OptimumPoint:
     own = objective.at(theta)
     if how == "planner":
         return own
-    near = objective.at(theta, init=objective.demonstrations, lbfgs_first=True)
-    better = near.used & (~own.used | (near.value > own.value))
-    log.info("start plans: %d of %d scenarios from the demonstration's local optimum",
-             int(better.sum()), objective.n)  # fmt: skip
-    actions = torch.where(better[:, None, None], near.actions, own.actions)
-    converged = torch.where(better, near.converged, own.converged)
-    return objective.evaluate(theta, actions, converged)
+    merged, swapped = nearer_branches(objective, own)
+    log.info("start plans: %d of %d from the branch nearer the demonstration", swapped,
+             objective.n)  # fmt: skip
+    return merged
 
 
 def _start_directions(theta_init: Tensor, config: OptimumConfig) -> list[tuple[str, Tensor]]:

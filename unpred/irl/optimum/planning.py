@@ -9,9 +9,11 @@ Hessian (the chain-rule assembly of :mod:`unpred.reward.derivatives`) to a relat
   starts, then the Newton polish: the plans the pipeline would use, made tight.
 - Warm (``init`` (N, K, 2): the previous outer iterate's plans, moved by their first-order
   change du*/dtheta (theta' - theta), a predictor-corrector continuation): Newton from
-  ``init``; where it fails, the planner's L-BFGS and Newton again. Continuation in theta keeps
-  each scenario on the branch of local optima it was on; :func:`switched` finds the ones that
-  jumped.
+  ``init``; where it stays short of the planner's own tolerance, the planner's L-BFGS and
+  Newton again. Continuation in theta keeps each scenario on the branch of local optima it
+  was on; :func:`switched` finds the ones that jumped.
+- From a new start (``init`` with ``lbfgs_first``, e.g. the demonstrations): the planner's
+  L-BFGS, then the Newton polish.
 """
 
 from __future__ import annotations

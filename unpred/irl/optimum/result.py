@@ -38,6 +38,8 @@ class OptimumConfig:
       scenario the better by L_n of the planner's own plan and the local optimum the
       planner's L-BFGS reaches from the demonstration), "planner" (the planner's own starts
       only: the literal planner's optimum), "demonstration" (from the demonstrations only)
+    - branch_rounds: with initial_plans "best", how many times a start, once stopped, swaps
+      in the plans nearer the demonstrations that raise L_n and goes on (0: never)
     - extra_start: "uniform" (all weights 1, at their best scale) beside the given start, or
       "none"; the start with the higher likelihood is kept and both are reported
     - block_size: scenarios per pass of the derivatives at the optimum (G, H, the third
@@ -59,6 +61,7 @@ class OptimumConfig:
     switch_distance: float = 1.0
     switch_halvings: int = 4
     initial_plans: str = "best"
+    branch_rounds: int = 2
     extra_start: str = "uniform"
     cold_check: bool = True
     block_size: int = 128
@@ -70,6 +73,7 @@ class OptimumConfig:
             ("max_halvings", 0),
             ("newton_iter", 1),
             ("switch_halvings", 0),
+            ("branch_rounds", 0),
         ):
             if getattr(self, name) < least:
                 raise ConfigError(
@@ -113,7 +117,8 @@ class OptimumResult(IRLResult):
     Fisher-scoring iterations. ``history`` has one entry per outer iteration of every start:
     {"iteration", "start", "theta", "log_likelihood", "n_used", "n_saddle",
     "n_not_converged", "step_se"} and, once the step is taken, "step_length", "trials" (plans
-    of the line search) and "n_switched".
+    of the line search) and "n_switched"; "round" counts the branch rounds, and the last entry
+    of a round has "branches_swapped".
 
     Added: method ("optimum"); n_saddle / n_not_converged: scenarios left out at the returned
     theta because their plan is not a strict maximum (A not positive definite) / did not
