@@ -22,7 +22,12 @@ from unpred.irl.optimum import (
     optimum_value_and_grad,
     sensitivities,
 )
-from unpred.irl.optimum.fit import ascent_step, fisher_step_size, secant_correction
+from unpred.irl.optimum.fit import (
+    ascent_step,
+    fisher_step_size,
+    nearer_branches,
+    secant_correction,
+)
 from unpred.irl.sampling import sample_laplace_demonstrations
 from unpred.planning.planner import PlannerConfig
 from unpred.reward.derivatives import feature_derivatives, local_derivatives
@@ -364,7 +369,10 @@ def known_answer():
     drawn = with_ego_actions(scene, draws.actions.view(n, k, 2))
     ok = draws.negative_definite
     paper = fit_irl(draws.G[ok], draws.Hs[ok], feature_names=features)
-    result = fit_optimum(drawn, features, config, norm, paper.theta, OptimumConfig())
+    # One start here (the second is tested on its own below): the paper's estimate.
+    result = fit_optimum(
+        drawn, features, config, norm, paper.theta, OptimumConfig(extra_start="none")
+    )
     return theta, paper, result
 
 
@@ -376,9 +384,7 @@ def test_fit_recovers_theta_star_within_its_standard_errors(known_answer):
     se = torch.tensor(result.standard_errors, dtype=F64)
     z = (torch.tensor(result.theta, dtype=F64) - theta) / se
     assert float(z.abs().max()) < 3.0, z
-    assert {s["start"] for s in result.starts} == {"given", "uniform"}
-    kept = [s for s in result.starts if s["kept"]]
-    assert len(kept) == 1 and kept[0]["log_likelihood"] == pytest.approx(result.log_likelihood)
+    assert [s["start"] for s in result.starts] == ["given"] and result.starts[0]["kept"]
     assert set(result.timing) == {"planning", "derivatives", "likelihood", "total"}
     assert result.to_dict()["method"] == "optimum"
 
@@ -395,6 +401,36 @@ def test_fit_is_a_stationary_point_of_its_likelihood(known_answer):
     # is negligible next to the sampling noise of the log-likelihood (order p / 2).
     assert all(t > 0 for t in result.theta)
     assert float(score @ torch.linalg.solve(info, score)) < 1e-4
+
+
+def test_both_starts_are_reported_and_the_better_one_kept(world):
+    drawn, config, norm, theta, _ = world
+    settings = OptimumConfig(max_iter=2)
+    result = fit_optimum(drawn, FEATURE_NAMES, config, norm, theta, settings)
+    assert [s["start"] for s in result.starts] == ["given", "uniform"]
+    assert [s["theta_start"] for s in result.starts] == [theta.tolist(), [1.0] * 7]
+    (kept,) = [s for s in result.starts if s["kept"]]
+    other = [s for s in result.starts if not s["kept"]][0]
+    assert kept["log_likelihood"] >= other["log_likelihood"]  # both use all 5 scenarios here
+    assert result.theta == kept["theta"] and result.log_likelihood == kept["log_likelihood"]
+    assert {h["start"] for h in result.history} == {"given", "uniform"}
+    assert all(math.isfinite(s["log_likelihood_cold"]) for s in result.starts)
+
+
+def test_nearer_branches_only_swap_plans_that_raise_the_likelihood(world):
+    drawn, config, norm, theta, _ = world
+    objective = OptimumObjective(
+        drawn, FEATURE_NAMES, config, norm, OptimumConfig(), PlannerConfig()
+    )
+    # At a theta far from theta* the planner's plans and the demonstrations' branches differ.
+    point = objective.at(theta * torch.linspace(0.2, 3.0, 7, dtype=F64))
+    merged, swapped = nearer_branches(objective, point)
+    assert swapped > 0
+    keep = merged.used & point.used
+    assert bool((merged.value[keep] >= point.value[keep]).all())
+    changed = (merged.actions - point.actions).abs().amax((1, 2)) > 0
+    assert int(changed.sum()) == swapped
+    assert bool((merged.value[changed] > point.value[changed]).all())
 
 
 # ------------------------------------------------------------------ solver pieces, config

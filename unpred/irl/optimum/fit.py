@@ -16,8 +16,11 @@ the curvature is I + S with S learnt from the steps by NL2SOL's structured secan
 without I (L-BFGS-B) would need tens of iterations, each with line-search re-plans.
 
 One start, from theta_0:
-1. Cold plans at theta_0 (the planner's own starts), polished by Newton; theta_0 rescaled to
-   its best scale in closed form (u* does not depend on the scale).
+1. Plans at theta_0 (``initial_plans``: by default, per scenario, the better by L_n of the
+   planner's own plan and the local optimum the planner's L-BFGS reaches from the
+   demonstration; a scenario has several local optima, and the planner's starts may pick one
+   far from the demonstration's), polished by Newton; theta_0 rescaled to its best scale in
+   closed form (u* does not depend on the scale).
 2. Repeat: scores and Fisher at theta; free weights F = {theta_j > 0 or dL/dtheta_j > 0};
    step d_F = (I + S)_FF^-1 grad_F (0 elsewhere); stop when the plain Fisher step
    I_FF^-1 grad_F is below ``step_tol`` standard errors in every weight. Otherwise try
@@ -27,12 +30,17 @@ One start, from theta_0:
    by more than ``switch_distance`` (a switch of local optimum, where the likelihood jumps;
    after ``switch_halvings`` halvings a switching step is taken too, counted, and S reset);
    rescale to the best scale.
-3. With ``cold_check``, plan cold once more at the final theta and count the scenarios whose
-   continued plan is not the planner's own there (continuation can leave the branch of local
-   optima that the planner's starts lead to).
+3. With ``initial_plans`` = "best", once a round has stopped, plans nearer their
+   demonstrations are looked for again (the planner's L-BFGS from each demonstration) and
+   swapped in where L_n is higher; then step 2 again, for at most ``branch_rounds`` rounds.
+   A fit from a start whose plans are on wrong branches otherwise stops at a worse local
+   maximum (the gradient cannot see other branches).
+4. With ``cold_check``, plan cold once more at the final theta and count the scenarios whose
+   continued plan is not the planner's own there (a diagnostic: continuation, and the
+   initial plans, can be on another branch of local optima than the planner's starts).
 The likelihood is not concave in theta: a second start (``extra_start``) runs the same way and
-the start with the higher likelihood (over the scenarios both use; with the cold plans where
-``cold_check``) is kept; both are reported.
+the start with the higher likelihood (over the scenarios both use) is kept; both are
+reported.
 """
 
 from __future__ import annotations
@@ -166,73 +174,124 @@ def run_start(
     name: str,
     callback: Callable[[dict[str, Any]], None] | None = None,
 ) -> StartRun:
-    """Fisher scoring from ``theta0`` (module docstring); the plans start cold."""
+    """Fisher scoring from ``theta0`` (module docstring)."""
     config = objective.config
-    point = objective.at(theta0)
+    point = initial_point(objective, theta0)
     if not bool(point.used.any()):
         why = "no plan at the start is a converged strict maximum"
         return StartRun(name, theta0.tolist(), point, 0, "no_demonstrations", why, math.nan, 0)
     point = objective.differentiate(point.rescaled(_best_scale(point)))
     history: list[dict[str, Any]] = []
-    status, message, step_se, n_switched = "not_converged", "maximum iterations", math.inf, 0
-    iterations = 0
+    n_switched, iterations, rounds = 0, 0, 0
     p = point.theta.shape[0]
-    correction = torch.zeros(p, p, dtype=torch.float64) if config.curvature != "fisher" else None
-    for iteration in range(config.max_iter + 1):
-        grad, info = point.grad.sum(0), point.fisher.sum(0)
-        step, se, _ = ascent_step(point.theta, grad, info, correction)
-        # Convergence is judged on the plain Fisher step: a secant correction learnt across a
-        # kink of the likelihood could make the corrected steps small far from the maximum.
-        step_se = fisher_step_size(point.theta, grad, info)
-        entry = {"iteration": iteration, "start": name, **_summary(point), "step_se": step_se}
-        history.append(entry)
-        if callback is not None:
-            callback(entry)
-        if step_se < config.step_tol:
-            status, message = "converged", f"step below {config.step_tol:g} standard errors"
-            break
-        if iteration == config.max_iter:
-            break
-        slope = float(grad @ step)
-        t, accepted, trials, jumps = 1.0, None, 0, 0
-        for halving in range(config.max_halvings + 1):
-            trials += 1
-            trial_theta = torch.clamp(point.theta + t * step, min=0.0)
-            trial = objective.at(trial_theta, init=point.predicted_actions(trial_theta))
-            common = point.used & trial.used
-            gain = trial.log_likelihood(common) - point.log_likelihood(common)
-            moved = switched(objective.scene, point.actions, trial.actions, config.switch_distance)
-            jumps = int((moved & common).sum())
-            # A step that makes plans jump leaves the smooth piece of the likelihood the
-            # scores describe: shorter steps first, a jump only where they all jump too.
-            smooth = jumps == 0 or halving >= config.switch_halvings
-            if gain >= config.sufficient_increase * t * slope and bool(common.any()) and smooth:
-                accepted = trial
+    while True:
+        correction = torch.zeros(p, p, dtype=torch.float64)
+        if config.curvature == "fisher":
+            correction = None
+        status, message, step_se = "not_converged", "maximum iterations", math.inf
+        for round_iteration in range(config.max_iter + 1):
+            grad, info = point.grad.sum(0), point.fisher.sum(0)
+            step, se, _ = ascent_step(point.theta, grad, info, correction)
+            # Convergence is judged on the plain Fisher step: a secant correction learnt
+            # across a kink of the likelihood could make the corrected steps small far from
+            # the maximum.
+            step_se = fisher_step_size(point.theta, grad, info)
+            entry = {"iteration": iterations, "start": name, "round": rounds,
+                     **_summary(point), "step_se": step_se}  # fmt: skip
+            history.append(entry)
+            if callback is not None:
+                callback(entry)
+            if step_se < config.step_tol:
+                status, message = "converged", f"step below {config.step_tol:g} standard errors"
                 break
-            t *= 0.5
-        if accepted is None:
-            message = f"no increase along the step after {config.max_halvings} halvings"
+            if round_iteration == config.max_iter:
+                break
+            accepted, t, trials, jumps = _line_search(objective, point, step, float(grad @ step))
+            if accepted is None:
+                message = f"no increase along the step after {config.max_halvings} halvings"
+                break
+            n_switched += jumps
+            if jumps:
+                log.info("%s start, iteration %d: %d plans switched local optimum", name,
+                         iterations + 1, jumps)  # fmt: skip
+            history[-1].update(step_length=t, trials=trials, n_switched=jumps)
+            previous = point
+            point = objective.differentiate(accepted.rescaled(_best_scale(accepted)))
+            iterations += 1
+            if correction is not None:
+                if jumps:  # the likelihood jumped with those plans: no curvature to learn from
+                    correction.zero_()
+                else:
+                    correction = secant_correction(
+                        correction,
+                        point.theta - previous.theta,
+                        previous.grad.sum(0) - point.grad.sum(0),
+                        point.fisher.sum(0),
+                    )
+        if config.initial_plans != "best" or rounds >= config.branch_rounds:
             break
-        n_switched += jumps
-        if jumps:
-            log.info("%s start, iteration %d: %d plans switched local optimum", name,
-                     iteration + 1, jumps)  # fmt: skip
-        history[-1].update(step_length=t, trials=trials, n_switched=jumps)
-        previous = point
-        point = objective.differentiate(accepted.rescaled(_best_scale(accepted)))
-        iterations += 1
-        if correction is not None:
-            if jumps:  # the likelihood jumped with those plans: no curvature to learn from
-                correction.zero_()
-            else:
-                correction = secant_correction(
-                    correction,
-                    point.theta - previous.theta,
-                    previous.grad.sum(0) - point.grad.sum(0),
-                    point.fisher.sum(0),
-                )
+        merged, swapped = nearer_branches(objective, point)
+        if not swapped:
+            break
+        rounds += 1
+        history[-1].update(branches_swapped=swapped)
+        log.info("%s start: %d plans moved to the branch nearer their demonstration", name,
+                 swapped)  # fmt: skip
+        point = objective.differentiate(merged.rescaled(_best_scale(merged)))
     return StartRun(name, theta0.tolist(), point, iterations, status, message, step_se,
                     n_switched, history)  # fmt: skip
+
+
+def _line_search(
+    objective: OptimumObjective, point: OptimumPoint, step: Tensor, slope: float
+) -> tuple[OptimumPoint | None, float, int, int]:
+    """(accepted point or None, step length, trials, plans switched) along ``step`` (p,)."""
+    config = objective.config
+    t, jumps = 1.0, 0
+    for halving in range(config.max_halvings + 1):
+        trial_theta = torch.clamp(point.theta + t * step, min=0.0)
+        trial = objective.at(trial_theta, init=point.predicted_actions(trial_theta))
+        common = point.used & trial.used
+        gain = trial.log_likelihood(common) - point.log_likelihood(common)
+        moved = switched(objective.scene, point.actions, trial.actions, config.switch_distance)
+        jumps = int((moved & common).sum())
+        # A step that makes plans jump leaves the smooth piece of the likelihood the scores
+        # describe: shorter steps first, a jump only where they all jump too.
+        smooth = jumps == 0 or halving >= config.switch_halvings
+        if gain >= config.sufficient_increase * t * slope and bool(common.any()) and smooth:
+            return trial, t, halving + 1, jumps
+        t *= 0.5
+    return None, t, config.max_halvings + 1, jumps
+
+
+def nearer_branches(objective: OptimumObjective, point: OptimumPoint) -> tuple[OptimumPoint, int]:
+    """``point`` with each plan replaced by the local optimum the planner's L-BFGS reaches
+    from the scenario's demonstration where that has the higher L_n (or the plan is not
+    used); the count of replaced plans. The likelihood at theta can only rise."""
+    near = objective.at(point.theta, init=objective.demonstrations, lbfgs_first=True)
+    margin = 1e-9 * point.value.abs().clamp_min(1.0)
+    better = near.used & (~point.used | (near.value > point.value + margin))
+    swapped = int(better.sum())
+    if not swapped:
+        return point, 0
+    actions = torch.where(better[:, None, None], near.actions, point.actions)
+    converged = torch.where(better, near.converged, point.converged)
+    return objective.evaluate(point.theta, actions, converged), swapped
+
+
+def initial_point(objective: OptimumObjective, theta: Tensor) -> OptimumPoint:
+    """The plans a start begins from (``initial_plans``): the planner's own, the planner's
+    L-BFGS from each demonstration, or per scenario the better of the two by L_n."""
+    how = objective.config.initial_plans
+    if how == "demonstration":
+        return objective.at(theta, init=objective.demonstrations, lbfgs_first=True)
+    own = objective.at(theta)
+    if how == "planner":
+        return own
+    merged, swapped = nearer_branches(objective, own)
+    log.info("start plans: %d of %d from the branch nearer the demonstration", swapped,
+             objective.n)  # fmt: skip
+    return merged
 
 
 def _start_directions(theta_init: Tensor, config: OptimumConfig) -> list[tuple[str, Tensor]]:
@@ -316,17 +375,12 @@ def cold_check(objective: OptimumObjective, run: StartRun) -> None:
 
 
 def _pick(runs: list[StartRun]) -> StartRun:
-    """The run with the higher likelihood over the scenarios every run uses, with the cold
-    plans at its final theta where there are (the planner's optimum by definition)."""
+    """The run with the higher likelihood over the scenarios every run uses."""
     usable = [r for r in runs if r.status != "no_demonstrations"] or runs
-
-    def final(r: StartRun) -> OptimumPoint:
-        return r.cold if r.cold is not None else r.point
-
-    common = final(usable[0]).used.clone()
+    common = usable[0].point.used.clone()
     for r in usable[1:]:
-        common &= final(r).used
-    return max(usable, key=lambda r: final(r).log_likelihood(common))
+        common &= r.point.used
+    return max(usable, key=lambda r: r.point.log_likelihood(common))
 
 
 def _result(
