@@ -21,6 +21,9 @@ from unpred.irl import (
     null_direction,
     smallest_regulariser,
 )
+from unpred.irl.likelihood import cholesky_factor, combine, laplace_derivatives, laplace_point
+from unpred.irl.newton import box_newton_step
+from unpred.irl.regulariser import smallest_shift
 from unpred.irl.sampling import sample_laplace_demonstrations
 from unpred.planning.planner import PlannerConfig, plan
 from unpred.reward.derivatives import feature_derivatives
@@ -127,6 +130,106 @@ def test_smallest_regulariser_brackets_the_exact_eigenvalue():
     assert smallest_regulariser(np.array([0.0, 1.0, 1.0]), G[[0]], Hs[[0]]) == 0.0
 
 
+def test_fused_derivatives_split_the_hessian_and_match_finite_differences():
+    G, Hs = random_problem(n=5, seed=21)
+    x = np.array([0.9, 0.4, 1.1, 0.2])  # theta, theta_r
+
+    def logdet_half(z: np.ndarray) -> float:
+        _, A = combine(torch.tensor(z[:3]), G, Hs, float(z[3]))
+        return 0.5 * float(torch.logdet(A).sum())
+
+    def logdet_grad(z: np.ndarray) -> np.ndarray:
+        ev = laplace_derivatives(laplace_point(z[:3], G, Hs, float(z[3])), G, Hs, "fractional")
+        return ev.grad_logdet.numpy()
+
+    point = laplace_point(x[:3], G, Hs, float(x[3]), chunk=2)
+    full = laplace_derivatives(point, G, Hs, "full", chunk=2)
+    fractional = laplace_derivatives(point, G, Hs, "fractional", chunk=3)
+    none = laplace_derivatives(point, G, Hs, "none")
+    reference = laplace_value_and_grad(x[:3], G, Hs, float(x[3]))
+    for ev in (full, fractional, none):
+        torch.testing.assert_close(ev.grad, reference.grad)
+        torch.testing.assert_close(ev.grad_r, reference.grad_r)
+        torch.testing.assert_close(ev.value, reference.value)
+    assert none.hessian_fractional is None and fractional.hessian_logdet is None
+    torch.testing.assert_close(fractional.hessian_fractional, full.hessian_fractional)
+    torch.testing.assert_close(full.grad_logdet, fractional.grad_logdet)
+    fd = central_difference(lambda z: np.array([logdet_half(z)]), x)[0]
+    np.testing.assert_allclose(full.grad_logdet.numpy(), fd, rtol=1e-6, atol=1e-7)
+    fd = central_difference(logdet_grad, x)
+    np.testing.assert_allclose(full.hessian_logdet.numpy(), fd, rtol=1e-6, atol=1e-6)
+    # The first term is minus a Gram matrix, like the whole Hessian.
+    assert np.linalg.eigvalsh(full.hessian_fractional.numpy()).max() <= 1e-12
+
+
+def test_laplace_point_scaled_is_the_point_at_the_scaled_theta():
+    G, Hs = random_problem(n=6, seed=22)
+    Hs[2, 0] = -Hs[2, 0] * 50.0  # one demonstration not negative definite
+    theta = np.array([0.8, 0.5, 1.7])
+    scaled = laplace_point(theta, G, Hs).scaled(2.5)
+    direct = laplace_point(2.5 * theta, G, Hs)
+    assert scaled.ok.tolist() == direct.ok.tolist() == [True, True, False, True, True, True]
+    torch.testing.assert_close(scaled.value, direct.value)
+    torch.testing.assert_close(scaled.a[direct.ok], direct.a[direct.ok])
+    torch.testing.assert_close(scaled.L[direct.ok], direct.L[direct.ok])
+
+
+def test_smallest_shift_finds_what_doubling_one_at_a_time_finds():
+    G, Hs = random_problem(n=9, seed=23)
+    Hs[[1, 4, 7], 0] *= -30.0
+    _, A = combine(torch.tensor([1.0, 0.5, 0.5], dtype=F64), G, Hs)
+    A = A[~cholesky_factor(A)[1]]
+    assert len(A) == 3
+    eye = torch.eye(A.shape[-1], dtype=F64)
+
+    def doubling(B: torch.Tensor, rel_tol: float = 1e-3) -> float:
+        scale = float(torch.diagonal(B, dim1=-2, dim2=-1).abs().mean())
+        lo, hi = 0.0, 1e-8 * scale
+        while not bool(cholesky_factor(B + hi * eye)[1].all()):
+            B = B[~cholesky_factor(B + hi * eye)[1]]
+            lo, hi = hi, 2.0 * hi
+        while hi - lo > rel_tol * hi:
+            mid = 0.5 * (lo + hi)
+            ok = cholesky_factor(B + mid * eye)[1]
+            if bool(ok.all()):
+                hi = mid
+            else:
+                B, lo = B[~ok], mid
+        return hi
+
+    for rel_tol in (1e-3, 1e-6):
+        assert smallest_shift(A, rel_tol) == doubling(A, rel_tol)
+    with pytest.raises(DataError, match="makes every -H positive definite"):
+        smallest_shift(A, max_doublings=3)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_box_newton_step_solves_the_bounded_quadratic(seed):
+    # Known answer by enumeration: the maximiser of g.d - 1/2 d^T P d over d >= lower is, for
+    # some set F of free variables, the unconstrained one on F with the others at the bound.
+    rng = np.random.default_rng(seed)
+    q = 5
+    X = rng.normal(size=(q, q)) * np.array([1.0, 10.0, 0.1, 3.0, 1.0])
+    P = X @ X.T + 0.1 * np.eye(q)
+    g = rng.normal(size=q) * 5
+    lower = -np.abs(rng.normal(size=q))
+    lower[rng.random(q) < 0.4] = 0.0  # variables at their bound
+    best, best_value = None, -np.inf
+    for mask in range(2**q):
+        free = np.array([(mask >> j) & 1 for j in range(q)], dtype=bool)
+        d = lower.copy()
+        if free.any():
+            rhs = g[free] - P[np.ix_(free, ~free)] @ lower[~free]
+            d[free] = np.linalg.solve(P[np.ix_(free, free)], rhs)
+        if (d >= lower - 1e-12).all():
+            value = g @ d - 0.5 * d @ P @ d
+            if value > best_value:
+                best, best_value = d, value
+    d = box_newton_step(P, g, lower)
+    assert (d >= lower - 1e-12).all()
+    np.testing.assert_allclose(d, best, rtol=1e-9, atol=1e-12)
+
+
 # ----------------------------------------------------------------------------------- fitting
 
 
@@ -189,12 +292,13 @@ def test_augmented_lagrangian_drives_theta_r_to_zero():
     assert {h["outer"] for h in res.history} >= {1}
 
 
-def test_demonstrations_that_are_never_jointly_negative_definite_keep_theta_r():
+@pytest.mark.parametrize("solver", ["newton", "lbfgsb"])
+def test_demonstrations_that_are_never_jointly_negative_definite_keep_theta_r(solver):
     # D = 1: demonstration 0 is negative definite only for theta_0 > 2 theta_1, demonstration
     # 1 only for theta_1 > 2 theta_0; each can be, both never (except theta = 0).
     G = torch.tensor([[[1.0], [0.5]], [[0.5], [1.0]]], dtype=F64)
     Hs = torch.tensor([[[[-1.0]], [[2.0]]], [[[2.0]], [[-1.0]]]], dtype=F64)
-    res = fit_irl(G, Hs, IRLConfig(al_max_outer=8))
+    res = fit_irl(G, Hs, IRLConfig(solver=solver, al_max_outer=8))
     assert res.excluded == [] and res.n_used == 2
     assert res.status == "regularised", res.message
     assert res.theta_r > 0 and res.n_not_negative_definite >= 1
@@ -208,6 +312,54 @@ def test_fixed_regulariser_that_cannot_start_is_a_config_error():
         fit_irl(G, Hs, IRLConfig(regularisation="fixed", theta_r=0.0))
     res = fit_irl(G, Hs, IRLConfig(regularisation="fixed", theta_r=1e3))
     assert res.theta_r == 1e3 and res.regularisation == "fixed"
+
+
+def _comparison_problem(case: str):
+    """G, Hs and the IRLConfig fields of one known-answer problem of this file."""
+    if case == "interior":
+        return (*random_problem(n=12, p=4, d=6, seed=7), {})
+    if case == "active_bound":  # test_active_bound_is_held_exactly_and_has_no_standard_error
+        G, Hs = random_problem(n=10, p=3, d=5, seed=8)
+        G[:, 2] = 20.0 * G[:, 0]
+        return G, Hs, {}
+    if case == "regulariser":  # test_augmented_lagrangian_drives_theta_r_to_zero
+        G, Hs = random_problem(n=8, p=3, d=5, seed=9)
+        Hs[[1, 4], 2] = -3.0 * Hs[[1, 4], 2]
+        G[:, 2] *= 0.1
+        return G, Hs, {}
+    if case == "fixed_theta_r":
+        fixed = {"regularisation": "fixed", "theta_r": 0.5}
+        return (*random_problem(n=10, p=3, d=5, seed=10), fixed)
+    theta_star = 100.0 * torch.tensor([1.0, 2.0, 0.5, 1.0, 0.5], dtype=F64)
+    sample = _synthetic_demonstrations(5, 50, d=60, theta=theta_star, seed=25)
+    return sample.G, sample.Hs, {}
+
+
+@pytest.mark.parametrize(
+    "case", ["interior", "active_bound", "regulariser", "fixed_theta_r", "non_quadratic"]
+)
+def test_newton_and_lbfgsb_solvers_reach_the_same_optimum(case):
+    G, Hs, fields = _comparison_problem(case)
+    new = fit_irl(G, Hs, IRLConfig(solver="newton", **fields))
+    old = fit_irl(G, Hs, IRLConfig(solver="lbfgsb", **fields))
+    assert new.status == old.status == "converged", (new.message, old.message)
+    assert (new.solver, old.solver) == ("newton", "lbfgsb")
+    assert "Newton iterations" in new.message and "L-BFGS-B iterations" in old.message
+    scale = max(old.theta)
+    np.testing.assert_allclose(new.theta, old.theta, rtol=1e-6, atol=1e-6 * scale)
+    assert new.log_likelihood == pytest.approx(old.log_likelihood, rel=1e-10, abs=1e-9)
+    assert new.at_bound == old.at_bound
+    for field in ("regularisation", "theta_r", "theta_r_initial", "n_regularised_initial"):
+        assert getattr(new, field) == getattr(old, field), field
+    assert new.n_not_negative_definite == old.n_not_negative_definite == 0
+    assert new.kkt_residual_scaled < 1e-5 and old.kkt_residual_scaled < 1e-5
+    for a, b in zip(new.standard_errors, old.standard_errors, strict=True):
+        assert (a is None and b is None) or a == pytest.approx(b, rel=1e-5)
+    if case == "active_bound":
+        assert new.theta[2] == 0.0 and new.at_bound == [2]
+    if case == "regulariser":
+        assert new.theta_r_initial > 0 and new.outer_iterations >= 1
+    assert new.newton_steps == 0  # no polish after Newton
 
 
 def test_bad_demonstrations_are_excluded_and_counted():
@@ -289,6 +441,12 @@ def test_input_errors_name_what_is_wrong():
         fit_irl(G, Hs, feature_names=["phi_d", "phi_a", "phi_v"])
     with pytest.raises(ConfigError, match="regularisation"):
         IRLConfig(regularisation="levine")
+    with pytest.raises(ConfigError, match="irl.solver"):
+        IRLConfig(solver="slsqp")
+    with pytest.raises(ConfigError, match="irl.newton_tol"):
+        IRLConfig(newton_tol=0.0)
+    with pytest.raises(ConfigError, match="irl.al_newton_steps"):
+        IRLConfig(al_newton_steps=0)
     with pytest.raises(ConfigError, match="theta_init"):
         fit_irl(G, Hs, IRLConfig(theta_init=[1.0, 1.0]))
     with pytest.raises(ConfigError, match="irl.regularization: Key .regularization. not in"):

@@ -1,4 +1,6 @@
-"""One bound-constrained maximisation of the Laplace likelihood (docs/method/irl.md).
+"""One bound-constrained maximisation of the Laplace likelihood by L-BFGS-B
+(``IRLConfig.solver = "lbfgsb"``; the default is :mod:`unpred.irl.newton`), and the terms both
+solvers share (docs/method/irl.md).
 
 Shapes as in :mod:`unpred.irl.likelihood`: G (N, p, D), Hs (N, p, D, D), theta (p,).
 

@@ -19,6 +19,7 @@ from torch import Tensor
 from unpred.utils.errors import ConfigError
 
 REGULARISATIONS = ("augmented_lagrangian", "fixed")
+SOLVERS = ("newton", "lbfgsb")
 
 
 @dataclass
@@ -27,24 +28,39 @@ class IRLConfig:
 
     Built from a config section with ``unpred.utils.options.build(IRLConfig, mapping, "irl")``;
     out-of-range values are refused here, with a ConfigError naming the key.
+
+    solver: "newton" (default), projected Newton with the exact Hessian
+    (:mod:`unpred.irl.newton`), or "lbfgsb", the earlier L-BFGS-B solves with a Newton polish
+    (:mod:`unpred.irl.bounded`); both reach the same optimum, Newton in a handful of
+    iterations. max_iter bounds the iterations of one solve of either; gtol and ftol are
+    L-BFGS-B's alone; newton_tol (relative to the larger of each weight and its standard error)
+    and al_newton_steps (steps per augmented-Lagrangian round before the multiplier moves;
+    the last round runs to convergence) are Newton's alone.
     """
 
+    solver: str = "newton"  # or "lbfgsb"
     regularisation: str = "augmented_lagrangian"  # or "fixed"
     theta_r: float = 0.0  # the regulariser used with regularisation = fixed
     theta_init: list[float] | None = None  # start direction (>= 0); None: all ones
-    max_iter: int = 1000  # L-BFGS-B iterations per solve
+    max_iter: int = 1000  # iterations per solve (L-BFGS-B or Newton)
+    newton_tol: float = 1e-9  # Newton stops when no step exceeds this x max(|theta_j|, se_j)
     gtol: float = 1e-10  # L-BFGS-B projected-gradient tolerance (scaled variables, mean L_n)
     ftol: float = 1e-14  # L-BFGS-B relative-decrease tolerance; kept tiny so gtol decides
     kkt_tol: float = 1e-5  # scale-free KKT residual (see IRLResult) below which a fit converged
     bisection_rel_tol: float = 1e-3  # relative bracket width of the smallest-theta_r search
     al_max_outer: int = 30  # augmented-Lagrangian outer iterations
     al_growth: float = 10.0  # penalty growth per outer iteration
+    al_newton_steps: int = 1  # Newton steps per augmented-Lagrangian round but the last
     null_tol: float = 1e-12  # normalised |G theta|^2 below which demonstrations count as exact
     optimal_step_tol: float = 1e-6  # RMS |A^-1 g| (action units) below which they count exact
     collinearity_cosine: float = 0.99  # |cos| between two features' gradient columns
     collinearity_condition: float = 1e8  # condition number of the scaled information matrix
 
     def __post_init__(self) -> None:
+        if self.solver not in SOLVERS:
+            raise ConfigError(f"irl.solver must be one of {SOLVERS}, got {self.solver!r}")
+        if not 0 < self.newton_tol < 1:
+            raise ConfigError(f"irl.newton_tol must be in (0, 1), got {self.newton_tol}")
         if self.regularisation not in REGULARISATIONS:
             raise ConfigError(
                 f"irl.regularisation must be one of {REGULARISATIONS}, got {self.regularisation!r}"
@@ -55,7 +71,7 @@ class IRLConfig:
             init = np.asarray(self.theta_init, dtype=float)
             if init.ndim != 1 or (init < 0).any() or not np.isfinite(init).all() or init.sum() <= 0:
                 raise ConfigError(f"irl.theta_init must be finite, >= 0, not all 0: {init}")
-        for name in ("max_iter", "al_max_outer"):
+        for name in ("max_iter", "al_max_outer", "al_newton_steps"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"irl.{name} must be >= 1, got {getattr(self, name)}")
         if self.al_growth <= 1:
@@ -75,8 +91,9 @@ class IRLResult:
     theta: (p,) weights; theta_r: the regulariser the result used; regularisation: the
     method ("none needed", "augmented_lagrangian", "fixed"); theta_r_initial: where the
     augmented Lagrangian started (2x the smallest value that worked at the start).
-    iterations: L-BFGS-B iterations over all solves; outer_iterations: augmented-Lagrangian
-    rounds; newton_steps: projected Newton steps that polished the L-BFGS-B result.
+    iterations: solver iterations (L-BFGS-B or Newton, ``IRLConfig.solver``) over all solves;
+    outer_iterations: augmented-Lagrangian rounds; newton_steps: projected Newton steps that
+    polished the L-BFGS-B result (0 with the Newton solver, whose result needs none).
     kkt_residual: |projected gradient of sum_n L_n in theta|_inf (free weights: |dL/dtheta_j|;
     weights at 0: max(dL/dtheta_j, 0)); kkt_residual_scaled: the same in the scale-free form
     |theta_j dL/dtheta_j| / N for free weights and max(dL/dtheta_j, 0) |theta| / N at 0.
@@ -96,8 +113,10 @@ class IRLResult:
     threshold; collinearity_warning: True when either diagnostic is over its threshold.
     newton_step_rms: sqrt(mean_n |A^-1 g|^2 / D), the typical distance (action units) of a
     demonstration from its local optimum; near 0 means exactly optimal demonstrations.
-    history: per L-BFGS-B iteration {"iteration", "outer", "log_likelihood", "theta",
+    history: per solver iteration {"iteration", "outer", "log_likelihood", "theta",
     "theta_r"}.
+    solver: the solver that ran (``IRLConfig.solver``); empty when the fit stopped before
+    any solve (unbounded in scale, no demonstrations).
     """
 
     status: str
@@ -127,6 +146,7 @@ class IRLResult:
     newton_step_rms: float = math.nan
     feature_names: list[str] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
+    solver: str = ""
 
     @property
     def converged(self) -> bool:

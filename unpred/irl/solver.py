@@ -11,11 +11,13 @@ The fit, in order:
 2. The start: the best scale along ``IRLConfig.theta_init`` (closed form,
    :func:`unpred.irl.likelihood.best_scale`).
 3. The regulariser (:mod:`unpred.irl.regulariser`): none, a fixed theta_r, or Levine's
-   theta_r driven to 0 by an augmented Lagrangian; each solve is an L-BFGS-B maximisation
-   over theta >= 0 (:mod:`unpred.irl.bounded`).
-4. A few projected Newton steps with the exact Hessian finish the job where L-BFGS-B stops
-   on a flat objective before the KKT residual is small (near-collinear features); the same
-   Hessian gives the standard errors (:mod:`unpred.irl.result`).
+   theta_r driven to 0 by an augmented Lagrangian; each solve a maximisation over
+   theta >= 0 by ``IRLConfig.solver``: projected Newton with the exact Hessian
+   (:mod:`unpred.irl.newton`, the default) or L-BFGS-B (:mod:`unpred.irl.bounded`).
+4. After L-BFGS-B, a few projected Newton steps with the exact Hessian finish the job where it
+   stops on a flat objective before the KKT residual is small (near-collinear features). The
+   Hessian at the optimum (the Newton solver's last one) gives the standard errors
+   (:mod:`unpred.irl.result`).
 5. Exactly optimal demonstrations are caught a second time: an RMS Newton step |A^-1 g|
    (scale-free, in action units) below ``IRLConfig.optimal_step_tol``.
 """
@@ -36,13 +38,24 @@ from tqdm.auto import tqdm
 from unpred.irl.bounded import Penalty, Trace, solve_bounded, variable_scale
 from unpred.irl.likelihood import (
     LaplaceEval,
+    LaplacePoint,
     as_theta,
     best_scale,
+    best_scale_at,
+    combine,
     count_not_negative_definite,
+    laplace_derivatives,
     laplace_hessian,
+    laplace_point,
     laplace_value_and_grad,
 )
-from unpred.irl.regulariser import augmented_lagrangian, smallest_regulariser
+from unpred.irl.newton import NewtonSolve, newton_solve
+from unpred.irl.regulariser import (
+    augmented_lagrangian,
+    augmented_lagrangian_newton,
+    smallest_regulariser,
+    smallest_shift,
+)
 from unpred.irl.result import (
     IRLConfig,
     IRLResult,
@@ -77,7 +90,7 @@ def fit_irl(
         Hs: (N, p, D, D) per-feature Hessians (symmetric).
         config: settings; None for the defaults.
         feature_names: p names for messages; default phi_0..phi_{p-1}.
-        callback: called with each history entry (per L-BFGS-B iteration), e.g. to log it.
+        callback: called with each history entry (per solver iteration), e.g. to log it.
         label: names the fit (e.g. the reward model) in its progress bar, one step per
             solve; the bar shows only on an interactive terminal.
 
@@ -116,13 +129,21 @@ def fit_irl(
     if null is not None:
         return _unbounded(null, "g = 0 at every demonstration along this direction", base)
 
-    theta0 = direction * best_scale(direction, G, Hs)
-    n_reg0 = count_not_negative_definite(theta0, G, Hs)
+    if config.solver == "newton":
+        # The best scale and the factors there from one factorisation along the direction.
+        along = laplace_point(direction, G, Hs)
+        scale = best_scale_at(along)
+        theta0, start = direction * scale, along.scaled(scale)
+        n_reg0 = int((~start.ok).sum())
+        solve = _newton_fixed if config.regularisation == "fixed" else _newton_augmented
+    else:
+        theta0, start = direction * best_scale(direction, G, Hs), None
+        n_reg0 = count_not_negative_definite(theta0, G, Hs)
+        solve = _solve_fixed if config.regularisation == "fixed" else _solve_augmented
     description = f"IRL {label}" if label else "IRL"
     with tqdm(desc=description, unit="solve", leave=False, disable=None) as bar:
         trace = Trace(history=[], callback=callback, bar=bar)
-        solve = _solve_fixed if config.regularisation == "fixed" else _solve_augmented
-        run = solve(G, Hs, theta0, config, trace)
+        run = solve(G, Hs, theta0, start, config, trace)
         return _finish(G, Hs, run, n_reg0, trace.history, config, base)
 
 
@@ -137,7 +158,8 @@ def _initial_direction(config: IRLConfig, p: int) -> np.ndarray:
 
 @dataclass
 class _Run:
-    """Where the solves ended: theta (p,), theta_r, where theta_r started, the method name."""
+    """Where the solves ended: theta (p,), theta_r, where theta_r started, the method name;
+    for the Newton solver also the gradient and Hessian at (theta, theta_r)."""
 
     theta: np.ndarray
     theta_r: float
@@ -146,19 +168,91 @@ class _Run:
     iterations: int
     outer: int
     message: str
+    solver: str = "lbfgsb"
+    ev: LaplaceEval | None = None
+
+
+def _cannot_start(r: float, n_bad: int) -> ConfigError:
+    return ConfigError(
+        f"irl.theta_r = {r:g} leaves {n_bad} demonstrations not negative "
+        "definite at the start; use regularisation=augmented_lagrangian or a larger theta_r"
+    )
+
+
+def _newton_run(
+    solve: NewtonSolve, G: Tensor, Hs: Tensor, r0: float, method: str, iterations: int, outer: int
+) -> _Run:
+    """The run of a Newton solve, with the exact Hessian at its end for the diagnostics."""
+    ev = solve.ev
+    if ev is None or ev.hessian is None:  # stopped on its iteration limit
+        ev = laplace_derivatives(solve.point, G, Hs, hessian="full")
+    r = solve.theta_r
+    return _Run(solve.theta, r, r0, method, iterations, outer, solve.message, "newton", ev)
+
+
+def _newton_fixed(
+    G: Tensor,
+    Hs: Tensor,
+    theta0: np.ndarray,
+    start: LaplacePoint,
+    config: IRLConfig,
+    trace: Trace,
+) -> _Run:
+    """One projected Newton solve with theta_r held at ``config.theta_r``."""
+    r = config.theta_r
+    point = start if r == 0 else laplace_point(theta0, G, Hs, r)
+    if not point.all_ok:
+        raise _cannot_start(r, int((~point.ok).sum()))
+    solve = newton_solve(G, Hs, point, False, Penalty(), config, 0, trace)
+    return _newton_run(solve, G, Hs, r, "fixed", solve.iterations, 0)
+
+
+def _newton_augmented(
+    G: Tensor,
+    Hs: Tensor,
+    theta0: np.ndarray,
+    start: LaplacePoint,
+    config: IRLConfig,
+    trace: Trace,
+) -> _Run:
+    """:func:`_solve_augmented` with projected Newton solves (:mod:`unpred.irl.newton`).
+
+    The optimum at theta_r = 0 is unique (the likelihood is strictly concave there), so once
+    any theta makes every demonstration negative definite without the regulariser, the exact
+    solve from there finds the same optimum as from the end of a converged round.
+    """
+    if start.all_ok:
+        solve = newton_solve(G, Hs, start, False, Penalty(), config, 0, trace)
+        return _newton_run(solve, G, Hs, 0.0, "none needed", solve.iterations, 0)
+    fail = ~start.ok
+    _, A = combine(as_theta(theta0, G), G[fail], Hs[fail])
+    r0 = 2.0 * smallest_shift(A, config.bisection_rel_tol)
+    del A
+    al, iterations, outer = augmented_lagrangian_newton(
+        G, Hs, laplace_point(theta0, G, Hs, r0), config, trace
+    )
+    method = "augmented_lagrangian"
+    if al.feasible is None:
+        return _newton_run(al, G, Hs, r0, method, iterations, outer)
+    # The best scale along the ray, in closed form, now that it exists.
+    point = al.feasible.scaled(best_scale_at(al.feasible))
+    solve = newton_solve(G, Hs, point, False, Penalty(), config, outer, trace)
+    return _newton_run(solve, G, Hs, r0, method, iterations + solve.iterations, outer)
 
 
 def _solve_fixed(
-    G: Tensor, Hs: Tensor, theta0: np.ndarray, config: IRLConfig, trace: Trace
+    G: Tensor,
+    Hs: Tensor,
+    theta0: np.ndarray,
+    start: LaplacePoint | None,
+    config: IRLConfig,
+    trace: Trace,
 ) -> _Run:
     """One bound-constrained solve with theta_r held at ``config.theta_r``."""
     r = config.theta_r
     ev0 = laplace_value_and_grad(theta0, G, Hs, r)
     if not ev0.all_ok:
-        raise ConfigError(
-            f"irl.theta_r = {r:g} leaves {int((~ev0.ok).sum())} demonstrations not negative "
-            "definite at the start; use regularisation=augmented_lagrangian or a larger theta_r"
-        )
+        raise _cannot_start(r, int((~ev0.ok).sum()))
     scale = variable_scale(theta0, G, Hs, r, False)
     theta, r, iterations, message = solve_bounded(
         G, Hs, theta0, r, False, Penalty(), scale, config, 0, trace
@@ -167,7 +261,12 @@ def _solve_fixed(
 
 
 def _solve_augmented(
-    G: Tensor, Hs: Tensor, theta0: np.ndarray, config: IRLConfig, trace: Trace
+    G: Tensor,
+    Hs: Tensor,
+    theta0: np.ndarray,
+    start: LaplacePoint | None,
+    config: IRLConfig,
+    trace: Trace,
 ) -> _Run:
     """Levine's regulariser where the start needs it, driven to 0; then the exact solve."""
     r0 = 2.0 * smallest_regulariser(theta0, G, Hs, config.bisection_rel_tol)
@@ -205,7 +304,13 @@ def _unbounded(direction: np.ndarray, why: str, base: dict[str, Any]) -> IRLResu
 
 
 def _newton_polish(
-    G: Tensor, Hs: Tensor, theta: np.ndarray, r: float, config: IRLConfig, max_steps: int = 8
+    G: Tensor,
+    Hs: Tensor,
+    theta: np.ndarray,
+    r: float,
+    config: IRLConfig,
+    max_steps: int = 8,
+    at_theta: LaplaceEval | None = None,
 ) -> tuple[np.ndarray, LaplaceEval, np.ndarray, int]:
     """Projected Newton steps with the exact Hessian, after L-BFGS-B.
 
@@ -213,12 +318,16 @@ def _newton_polish(
     features (an ill-conditioned information matrix) the gradient can then still be above
     ``kkt_tol``. Newton steps on the free weights (theta_j > 0 or dL/dtheta_j > 0), projected
     onto theta >= 0 and halved until the likelihood does not fall, remove that.
+    ``at_theta``: the gradient and Hessian at theta when the caller has them.
 
     Returns (theta, its LaplaceEval, its Hessian (p+1, p+1), steps taken).
     """
     n, p = G.shape[0], G.shape[1]
-    ev = laplace_value_and_grad(theta, G, Hs, r)
-    hess = laplace_hessian(theta, G, Hs, r).cpu().numpy()
+    if at_theta is not None and at_theta.hessian is not None:
+        ev, hess = at_theta, at_theta.hessian.cpu().numpy()
+    else:
+        ev = laplace_value_and_grad(theta, G, Hs, r)
+        hess = laplace_hessian(theta, G, Hs, r).cpu().numpy()
     value, steps = float(ev.value.sum()), 0
     for _ in range(max_steps):
         grad = ev.grad.sum(0).cpu().numpy()
@@ -264,7 +373,7 @@ def _finish(
     """Diagnostics at the optimum: KKT, standard errors, collinearity, exact optimality."""
     n, p, d = G.shape
     theta, r, method, outer = run.theta, run.theta_r, run.method, run.outer
-    ev = laplace_value_and_grad(theta, G, Hs, r)
+    ev = run.ev if run.ev is not None else laplace_value_and_grad(theta, G, Hs, r)
     step_rms = float(torch.sqrt((ev.newton_step**2).mean() / d))
     # With theta_r > 0 the likelihood is bounded in scale; a small step there means theta -> 0.
     if r == 0 and step_rms <= config.optimal_step_tol:
@@ -275,22 +384,29 @@ def _finish(
         )
         result = _unbounded(direction, why, base)
         result.newton_step_rms = step_rms
+        result.solver = run.solver
         return result
-    theta, ev, hessian, newton_steps = _newton_polish(G, Hs, theta, r, config)
+    # The Newton solver's stopping test is stricter than the polish's: it needs none.
+    polish_steps = 0 if run.solver == "newton" else 8
+    theta, ev, hessian, newton_steps = _newton_polish(
+        G, Hs, theta, r, config, polish_steps, at_theta=run.ev
+    )
     grad_sum = ev.grad.sum(0).cpu().numpy()
     kkt, kkt_scaled = kkt_residuals(theta, grad_sum, n)
     se, at_bound, info_free, covariance = standard_errors(theta, hessian)
     cos, condition, pairs, warning = collinearity(G, info_free, config)
     converged = ev.all_ok and kkt_scaled <= config.kkt_tol
     status = "converged" if converged else "not_converged"
-    n_not_nd = count_not_negative_definite(theta, G, Hs)
+    # At theta_r = 0, ev's factors are those of H itself.
+    n_not_nd = int((~ev.ok).sum()) if r == 0 else count_not_negative_definite(theta, G, Hs)
     stuck = method == "augmented_lagrangian" and r > 0
     if stuck and converged:
         status = "regularised"
-    text = (
-        f"{status} after {run.iterations} L-BFGS-B iterations ({run.message}) and "
-        f"{newton_steps} Newton steps; theta_r = {r:.3g} ({method})"
-    )
+    if run.solver == "newton":
+        steps = f"{run.iterations} Newton iterations ({run.message})"
+    else:
+        steps = f"{run.iterations} L-BFGS-B iterations ({run.message})"
+    text = f"{status} after {steps} and {newton_steps} Newton steps; theta_r = {r:.3g} ({method})"
     if stuck:
         text += (
             f"; theta_r could not be driven to 0 in {outer} rounds: no theta >= 0 found makes "
@@ -330,5 +446,6 @@ def _finish(
         collinearity_warning=warning,
         newton_step_rms=step_rms,
         history=history,
+        solver=run.solver,
         **base,
     )
