@@ -15,7 +15,10 @@ smallest value making every A positive definite, so every factorisation runs to 
 
 Prints the best of ``--repeat`` interleaved wall times of each, their ratio and
 torch.get_num_threads(); ``--json`` writes them, the ratio under ``likelihood_over_cholesky``
-(target <= 5).
+(target <= 5). It also times what one Newton iteration of the IRL fit evaluates: the factors
+at a point (``laplace_point``) and from them the gradient with the Hessian's cheap first term
+or with the full Hessian (``laplace_derivatives``), under ``point_s``,
+``gradient_fractional_s`` and ``gradient_full_hessian_s``.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from pathlib import Path
 import torch
 
 from unpred.irl import combine, laplace_value_and_grad, smallest_regulariser
+from unpred.irl.likelihood import laplace_derivatives, laplace_point
 
 F64 = torch.float64
 
@@ -109,10 +113,14 @@ def main() -> None:
     ev = laplace_value_and_grad(theta, G, Hs, theta_r)
     assert ev.all_ok, "every A must factor for a fair timing"
 
+    point = laplace_point(theta, G, Hs, theta_r)
     times = best_times(
         {
             "likelihood": lambda: laplace_value_and_grad(theta, G, Hs, theta_r),
             "cholesky": lambda: torch.linalg.cholesky_ex(A),
+            "point": lambda: laplace_point(theta, G, Hs, theta_r),
+            "fractional": lambda: laplace_derivatives(point, G, Hs, "fractional"),
+            "full": lambda: laplace_derivatives(point, G, Hs, "full"),
         },
         args.repeat,
         device,
@@ -129,13 +137,19 @@ def main() -> None:
         "likelihood_and_gradient_s": t_like,
         "cholesky_s": t_chol,
         "likelihood_over_cholesky": t_like / t_chol,
+        "point_s": times["point"],
+        "gradient_fractional_s": times["fractional"],
+        "gradient_full_hessian_s": times["full"],
     }
     print(
         f"N={args.n} D={2 * args.k} p={G.shape[1]} ({args.source} derivatives, {device}, "
         f"{torch.get_num_threads()} threads)\n"
         f"  likelihood + gradient: {t_like * 1e3:8.2f} ms\n"
         f"  batched Cholesky:      {t_chol * 1e3:8.2f} ms\n"
-        f"  ratio:                 {t_like / t_chol:8.2f}  (target <= 5)"
+        f"  ratio:                 {t_like / t_chol:8.2f}  (target <= 5)\n"
+        f"  factors at a point:    {times['point'] * 1e3:8.2f} ms\n"
+        f"  + gradient, 1st term:  {times['fractional'] * 1e3:8.2f} ms\n"
+        f"  + gradient, Hessian:   {times['full'] * 1e3:8.2f} ms"
     )
     if args.json:
         args.json.write_text(json.dumps(result, indent=2) + "\n")

@@ -359,6 +359,9 @@ def test_newton_and_lbfgsb_solvers_reach_the_same_optimum(case):
         assert new.theta[2] == 0.0 and new.at_bound == [2]
     if case == "regulariser":
         assert new.theta_r_initial > 0 and new.outer_iterations >= 1
+        # More Newton steps per augmented-Lagrangian round: another path, the same optimum.
+        longer = fit_irl(G, Hs, IRLConfig(solver="newton", al_newton_steps=4))
+        np.testing.assert_allclose(longer.theta, old.theta, rtol=1e-6, atol=1e-6 * scale)
     assert new.newton_steps == 0  # no polish after Newton
 
 
@@ -622,10 +625,10 @@ def _scenario_known_answer(p: int, n: int, seed: int, multiple: float):
     "p, n, seed",
     [
         (5, 50, 0),
-        # 7 features need N = 200 here (about 50 s): at N = 100 the cosine is 0.96-0.999 over
-        # seeds, the error sitting along the phi_f / phi_fz direction within 2.6 standard
-        # errors, i.e. sampling noise of two near-collinear weights, not bias.
-        pytest.param(7, 200, 1, marks=pytest.mark.slow),
+        # 7 features need N = 200 here: at N = 100 the cosine is 0.96-0.999 over seeds, the
+        # error sitting along the phi_f / phi_fz direction within 2.6 standard errors, i.e.
+        # sampling noise of two near-collinear weights, not bias.
+        (7, 200, 1),
     ],
 )
 def test_known_answer_on_lane_change_features(p, n, seed):

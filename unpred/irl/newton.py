@@ -26,6 +26,7 @@ gradient and the exact Hessian at the final point in hand for the diagnostics.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -40,6 +41,8 @@ ARMIJO = 1e-4  # fraction of the first-order gain a step must achieve
 MAX_HALVINGS = 40  # backtracking steps before the line search gives up
 ROUNDING = 1e-13  # relative rounding of sum_n L_n (N terms of ~1e-16 relative each)
 EXACT_BELOW = 1e-2  # relative step below which the log-det Hessian is computed exactly
+EXTRAPOLATE = 0.6  # a step that gained this share of its first-order gain is tried doubled
+MAX_EXTRAPOLATION = 1024.0  # longest step tried, in Newton steps
 
 
 def box_newton_step(P: np.ndarray, grad: np.ndarray, lower: np.ndarray) -> np.ndarray:
@@ -128,10 +131,9 @@ class NewtonSolve:
     theta (p,), theta_r; iterations: accepted steps; message: why it stopped; point: the
     factors at (theta, theta_r); ev: the gradient and Hessian there (exact when the solve
     converged; only the fractional term after a step budget; None when it stopped at a
-    feasible point); model: the log-det
-    Hessian model, to warm-start the next solve; feasible: the factors at (theta, 0) when the
-    augmented Lagrangian's solve reached a theta where every A is positive definite without
-    the regulariser.
+    feasible point); model: the log-det Hessian model, to warm-start the next solve;
+    feasible: the factors at (theta, 0) when the augmented Lagrangian's solve reached a theta
+    where every A is positive definite without the regulariser.
     """
 
     theta: np.ndarray
@@ -186,18 +188,22 @@ def newton_solve(
     start_ev: LaplaceEval | None = None,
     model: LogdetModel | None = None,
     max_steps: int | None = None,
+    margin: float = 0.0,
+    r_floor: float = 0.0,
 ) -> NewtonSolve:
     """Maximise over theta >= 0 (and theta_r >= 0 when ``free_r``) from ``start``.
 
     ``start``: the factors at the first point, every A positive definite there (theta_r is
     held at start.theta_r unless ``free_r``). With ``stop_when_feasible`` (the augmented
     Lagrangian) each accepted iterate is also factored at theta_r = 0, and the solve stops at
-    the first where every A is positive definite without the regulariser. ``start_ev``: the
-    derivatives at ``start`` (with at least the fractional Hessian term) when the caller has
-    them; ``model``: the log-det Hessian model of an earlier solve at nearby points (its
-    first iteration then needs no exact one). ``max_steps``: stop after this many accepted
-    steps (default ``config.max_iter``, reported as not converged). ``outer`` labels the
-    history entries. Advances ``trace.bar`` by one when done.
+    the first where every A is positive definite without the regulariser, and with a margin
+    (-H - ``margin`` theta_r I positive definite too). ``r_floor``: a step lowers theta_r to
+    no less than this fraction of its value. ``start_ev``: the derivatives at ``start`` (with
+    at least the fractional Hessian term) when the caller has them; ``model``: the log-det
+    Hessian model of an earlier solve at nearby points (its first iteration then needs no
+    exact one). ``max_steps``: stop after this many accepted steps (default
+    ``config.max_iter``, reported as not converged). ``outer`` labels the history entries.
+    Advances ``trace.bar`` by one when done.
     """
     assert start.all_ok, "the Newton solve starts where every A is positive definite"
     n, p = G.shape[0], G.shape[1]
@@ -218,7 +224,10 @@ def newton_solve(
             break
         value, grad, hess = _objective(point, ev, model, q, penalty, n)
         P = -hess
-        step = box_newton_step(P, grad, -x[:q])
+        lower = -x[:q]
+        if free_r:
+            lower[-1] = -(1.0 - r_floor) * x[p]
+        step = box_newton_step(P, grad, lower)
         gain = float(grad @ step)  # first-order gain of the full step, >= 0
         rounding = ROUNDING * max(abs(value), 1.0)
         relative = _relative_step(step, x[:q], P)
@@ -238,8 +247,11 @@ def newton_solve(
         point, ev, iterations = trial, None, iterations + 1
         want_exact = relative <= EXACT_BELOW
         _record(trace, point, outer)
-        if stop_when_feasible and _may_be_feasible(point):
+        if stop_when_feasible and _may_be_feasible(point, margin):
             at_zero = point if point.theta_r == 0.0 else laplace_point(point.theta, G, Hs, 0.0)
+            if at_zero.all_ok and margin > 0 and point.theta_r > 0:
+                shifted = laplace_point(point.theta, G, Hs, -margin * point.theta_r)
+                at_zero = at_zero if shifted.all_ok else shifted
             if at_zero.all_ok:
                 feasible, ev = at_zero, None
                 message = "every demonstration negative definite at theta_r = 0"
@@ -250,12 +262,12 @@ def newton_solve(
     return NewtonSolve(theta, point.theta_r, iterations, message, point, ev, model, feasible)
 
 
-def _may_be_feasible(point: LaplacePoint) -> bool:
-    """False when some A - theta_r I is certainly not positive definite: the smallest
-    eigenvalue of A is at most its smallest Cholesky pivot L_ii^2, so a pivot <= theta_r
-    settles it without factorising A - theta_r I."""
+def _may_be_feasible(point: LaplacePoint, margin: float) -> bool:
+    """False when some A - (1 + margin) theta_r I is certainly not positive definite: the
+    smallest eigenvalue of A is at most its smallest Cholesky pivot L_ii^2, so such a pivot
+    settles it without another factorisation."""
     pivots = torch.diagonal(point.L, dim1=-2, dim2=-1).amin(-1) ** 2
-    return bool((pivots > point.theta_r).all())
+    return bool((pivots > (1.0 + margin) * point.theta_r).all())
 
 
 def _relative_step(step: np.ndarray, x: np.ndarray, P: np.ndarray) -> float:
@@ -278,25 +290,40 @@ def _line_search(
     penalty: Penalty,
 ) -> LaplacePoint | None:
     """The factors at x + alpha step for the first alpha = 1, 1/2, ... where every A is
-    positive definite and the Armijo condition holds (to rounding); None if there is none.
+    positive definite and the Armijo condition holds (to rounding), then for alpha doubled
+    while the objective keeps rising by at least ``EXTRAPOLATE`` of the straight-line gain
+    (the quadratic model can be far too curved far from the optimum); None if no alpha works.
 
     x: (p+1,) theta and theta_r; step: (q,), for the first q of them (x + step >= 0); at_x:
     (objective, first-order gain of the full step, rounding of the objective) at x.
     """
     n, p = G.shape[0], G.shape[1]
     value, gain, rounding = at_x
-    alpha = 1.0
-    for _ in range(MAX_HALVINGS):
+
+    def evaluate(alpha: float) -> tuple[LaplacePoint, float]:
+        # x + alpha step >= 0 for alpha <= 1 (the clip removes rounding); beyond, the path is
+        # projected on the box.
         trial_x = x.copy()
-        # x + alpha step >= 0 for alpha <= 1; the clip only removes rounding below 0.
         trial_x[:q] = np.maximum(x[:q] + alpha * step, 0.0)
         trial = laplace_point(trial_x[:p], G, Hs, float(trial_x[p]))
-        if trial.all_ok and _penalised(trial, q, penalty, n) >= (
-            value + ARMIJO * alpha * gain - rounding
-        ):
-            return trial
+        return trial, (_penalised(trial, q, penalty, n) if trial.all_ok else -math.inf)
+
+    alpha = 1.0
+    for _ in range(MAX_HALVINGS):
+        trial, trial_value = evaluate(alpha)
+        if trial_value >= value + ARMIJO * alpha * gain - rounding:
+            break
         alpha *= 0.5
-    return None
+    else:
+        return None
+    while alpha >= 1.0 and alpha < MAX_EXTRAPOLATION:
+        if trial_value - value < EXTRAPOLATE * alpha * gain:
+            break
+        further, further_value = evaluate(2.0 * alpha)
+        if further_value <= trial_value:
+            break
+        trial, trial_value, alpha = further, further_value, 2.0 * alpha
+    return trial
 
 
 def _record(trace: Trace, point: LaplacePoint, outer: int) -> None:

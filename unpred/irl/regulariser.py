@@ -41,6 +41,14 @@ from unpred.utils.errors import DataError
 
 log = logging.getLogger(__name__)
 
+# Newton rounds but the last: a step lowers theta_r to no less than this fraction of it, and
+# the exact solve starts only where -H - theta_r I is positive definite as well (a margin of
+# the current regulariser). Both keep the start of that solve away from the boundary of the
+# positive-definite set: from a barely feasible point the matrix-fractional term acts as a
+# barrier and Newton creeps away from it (tens of iterations on the synthetic world).
+AL_THETA_R_FLOOR = 0.03
+AL_FEASIBLE_MARGIN = 1.0
+
 
 def smallest_regulariser(
     theta: ThetaLike, G: Tensor, Hs: Tensor, rel_tol: float = 1e-3, max_doublings: int = 200
@@ -148,19 +156,23 @@ def augmented_lagrangian_newton(
     augmented Lagrangian) before the multiplier moves, except the last, which runs to
     convergence; each starts from the last one's point, derivatives and log-det Hessian model
     (the penalty enters only theta_r's own second derivative). Every accepted step is tested
-    for "every demonstration negative definite at theta_r = 0": the last solve's ``feasible``
-    holds the factors there when such a theta was found, None when theta_r could not be
-    driven to 0.
+    for "every demonstration negative definite at theta_r = 0" (in rounds but the last with
+    the margin and step floor of ``AL_FEASIBLE_MARGIN``, ``AL_THETA_R_FLOOR``): the last
+    solve's ``feasible`` holds the factors there when such a theta was found, None when
+    theta_r could not be driven to 0.
     """
     r = start.theta_r
     ev = laplace_derivatives(start, G, Hs, hessian="full")
     penalty = Penalty(lam=0.0, mu=float(ev.grad_r.mean()) / r)
     point, model, iterations = start, None, 0
     for outer in range(1, config.al_max_outer + 1):
-        steps = None if outer == config.al_max_outer else config.al_newton_steps
+        last = outer == config.al_max_outer
         solve = newton_solve(
             G, Hs, point, True, penalty, config, outer, trace,
-            stop_when_feasible=True, start_ev=ev, model=model, max_steps=steps,
+            stop_when_feasible=True, start_ev=ev, model=model,
+            max_steps=None if last else config.al_newton_steps,
+            margin=0.0 if last else AL_FEASIBLE_MARGIN,
+            r_floor=0.0 if last else AL_THETA_R_FLOOR,
         )  # fmt: skip
         iterations += solve.iterations
         log.debug("augmented Lagrangian round %d: theta_r = %.3g", outer, solve.theta_r)

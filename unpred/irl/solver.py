@@ -12,8 +12,8 @@ The fit, in order:
    :func:`unpred.irl.likelihood.best_scale`).
 3. The regulariser (:mod:`unpred.irl.regulariser`): none, a fixed theta_r, or Levine's
    theta_r driven to 0 by an augmented Lagrangian; each solve a maximisation over
-   theta >= 0 by ``IRLConfig.solver``: projected Newton with the exact Hessian
-   (:mod:`unpred.irl.newton`, the default) or L-BFGS-B (:mod:`unpred.irl.bounded`).
+   theta >= 0 by ``IRLConfig.solver``: projected Newton (:mod:`unpred.irl.newton`, the
+   default) or L-BFGS-B (:mod:`unpred.irl.bounded`).
 4. After L-BFGS-B, a few projected Newton steps with the exact Hessian finish the job where it
    stops on a flat objective before the KKT residual is small (near-collinear features). The
    Hessian at the optimum (the Newton solver's last one) gives the standard errors
