@@ -18,7 +18,9 @@ iterate stays inside that set. Each iteration:
 2. the Newton step over the box: the maximiser of the quadratic model subject to x + d >= 0
    (:func:`box_newton_step`, an active-set solve of a q-variable QP);
 3. a line search from the full step, halved until every A is positive definite and the
-   Armijo condition holds; the accepted trial's factors are the next iterate's.
+   Armijo condition holds, or doubled while the objective keeps rising nearly as a straight
+   line would (far from the optimum the quadratic model can be far too curved); the accepted
+   trial's factors are the next iterate's.
 It stops when a step computed with the exact Hessian is below ``IRLConfig.newton_tol`` in
 every variable, relative to the larger of the variable and its standard error, with the
 gradient and the exact Hessian at the final point in hand for the diagnostics.
