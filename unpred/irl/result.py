@@ -29,32 +29,31 @@ class IRLConfig:
     Built from a config section with ``unpred.utils.options.build(IRLConfig, mapping, "irl")``;
     out-of-range values are refused here, with a ConfigError naming the key.
 
-    solver: "newton" (default), projected Newton with the exact Hessian
-    (:mod:`unpred.irl.newton`), or "lbfgsb", the earlier L-BFGS-B solves with a Newton polish
-    (:mod:`unpred.irl.bounded`); both reach the same optimum, Newton in a handful of
-    iterations. max_iter bounds the iterations of one solve of either; gtol and ftol are
+    solver: "newton" (default), projected Newton (:mod:`unpred.irl.newton`), or "lbfgsb", the
+    earlier L-BFGS-B solves with a Newton polish (:mod:`unpred.irl.bounded`); both reach the
+    same optimum, Newton in far fewer iterations. max_iter bounds the iterations of one solve of either; gtol and ftol are
     L-BFGS-B's alone; newton_tol (relative to the larger of each weight and its standard error)
     and al_newton_steps (steps per augmented-Lagrangian round before the multiplier moves;
     the last round runs to convergence) are Newton's alone.
     """
 
-    solver: str = "newton"  # or "lbfgsb"
     regularisation: str = "augmented_lagrangian"  # or "fixed"
     theta_r: float = 0.0  # the regulariser used with regularisation = fixed
     theta_init: list[float] | None = None  # start direction (>= 0); None: all ones
     max_iter: int = 1000  # iterations per solve (L-BFGS-B or Newton)
-    newton_tol: float = 1e-9  # Newton stops when no step exceeds this x max(|theta_j|, se_j)
     gtol: float = 1e-10  # L-BFGS-B projected-gradient tolerance (scaled variables, mean L_n)
     ftol: float = 1e-14  # L-BFGS-B relative-decrease tolerance; kept tiny so gtol decides
     kkt_tol: float = 1e-5  # scale-free KKT residual (see IRLResult) below which a fit converged
     bisection_rel_tol: float = 1e-3  # relative bracket width of the smallest-theta_r search
     al_max_outer: int = 30  # augmented-Lagrangian outer iterations
     al_growth: float = 10.0  # penalty growth per outer iteration
-    al_newton_steps: int = 1  # Newton steps per augmented-Lagrangian round but the last
     null_tol: float = 1e-12  # normalised |G theta|^2 below which demonstrations count as exact
     optimal_step_tol: float = 1e-6  # RMS |A^-1 g| (action units) below which they count exact
     collinearity_cosine: float = 0.99  # |cos| between two features' gradient columns
     collinearity_condition: float = 1e8  # condition number of the scaled information matrix
+    solver: str = "newton"  # or "lbfgsb"
+    newton_tol: float = 1e-9  # Newton stops when no step exceeds this x max(|theta_j|, se_j)
+    al_newton_steps: int = 1  # Newton steps per augmented-Lagrangian round but the last
 
     def __post_init__(self) -> None:
         if self.solver not in SOLVERS:
