@@ -7,6 +7,7 @@ the command line; the kill-and-rerun test and the sweep use their own folders.
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -196,6 +197,48 @@ def test_rerun_reuses_every_stage(trained):
     assert actions["z/sigma"] == "reused"
     for model in ("baseline", "unpredictability", "placebo_shuffled", "placebo_noise", "sigma"):
         assert actions[f"irl/{model}"] == "reused" and actions[f"plans/{model}/train"] == "reused"
+
+
+def test_a_model_fitted_at_the_optimum_beside_the_papers(trained, tmp_path):
+    """A model with estimator optimum (conf/reward/estimators.yaml): the fit starts from the
+    paper's estimate on the same demonstrations, can only raise its own likelihood, gets its
+    own bootstrap, and every table says which models it was used for."""
+    run_dir, data_dir, _ = trained
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    cache.STAGE_LOG.clear()
+    overrides = ("reward=estimators", "~reward.models.baseline_optimum")
+    overrides += ("irl.optimum.extra_start=none", "irl.optimum.cold_check=false")
+    train_job(train_config(copy, data_dir, *overrides))
+    actions = stage_actions()
+    assert actions["irl/unpredictability"] == "reused"  # irl.optimum is not its setting
+    assert actions["irl/unpredictability_optimum"] == "computed"
+    paper = json.loads((copy / "irl" / "unpredictability.json").read_text())["result"]
+    ours = json.loads((copy / "irl" / "unpredictability_optimum.json").read_text())["result"]
+    assert paper["method"] == "demonstration" and ours["method"] == "optimum"
+    assert ours["start_fit"]["theta"] == pytest.approx(paper["theta"], rel=1e-6, abs=1e-9)
+    first = next(e for e in ours["history"] if e["start"] == ours["starts"][0]["start"])
+    assert ours["log_likelihood"] >= first["log_likelihood"] - 1e-9
+    assert len(ours["scores"]) == ours["n_used"] > 0
+    boot = json.loads((copy / "irl" / "unpredictability_optimum-bootstrap.json").read_text())
+    assert boot["bootstrap"]["n_demonstrations"] == ours["n_used"]
+    evaluate_job(
+        eval_config(
+            copy, "splits=[train]", "two_stage.splits=[]", "zigzag.enabled=false",
+            "figures.scenarios=0", "figures.animate=false",
+        )  # fmt: skip
+    )
+    weights = (copy / "results" / "weights.md").read_text()
+    assert "unpredictability_optimum (fitted at the planner's optimum" in weights
+    table = (copy / "results" / "table_train.md").read_text()
+    assert "Fitted at the planner's optimum: unpredictability_optimum" in table
+    assert "irl.method=demonstration" in table
+    conf = json.loads((copy / "results" / "configuration.json").read_text())
+    assert conf["estimators"]["unpredictability_optimum"] == "optimum"
+    assert conf["estimators"]["baseline"] == "demonstration"
+    metrics = json.loads((copy / "metrics.json").read_text())
+    assert metrics["irl/unpredictability_optimum/estimator_optimum"] == 1.0
+    assert metrics["irl/baseline/estimator_optimum"] == 0.0
 
 
 @pytest.mark.slow

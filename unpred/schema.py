@@ -39,7 +39,7 @@ from unpred.data.synthetic import SyntheticConfig
 from unpred.experiments.transfer import TransferConfig
 from unpred.experiments.two_stage import TwoStageConfig
 from unpred.experiments.zigzag import ZigzagConfig
-from unpred.irl import IRLConfig
+from unpred.irl.estimator import EstimatorConfig
 from unpred.pipeline.figures import FiguresConfig
 from unpred.pipeline.models import RewardConfig
 from unpred.pipeline.reports import StatisticsConfig
@@ -176,7 +176,7 @@ class TrainConfig:
     logger: LoggerConfig = field(default_factory=LoggerConfig)
     features: FeatureConfig = field(default_factory=FeatureConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    irl: IRLConfig = field(default_factory=IRLConfig)
+    irl: EstimatorConfig = field(default_factory=EstimatorConfig)
     irl_bootstrap: IRLBootstrapConfig = field(default_factory=IRLBootstrapConfig)
     planner: PlannerConfig = field(default_factory=PlannerConfig)
 

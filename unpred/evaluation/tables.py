@@ -193,13 +193,16 @@ def _legend(df: pd.DataFrame) -> str:
     return text
 
 
-def format_markdown(df: pd.DataFrame, title: str) -> str:
-    """The paper's layout: ``| Highway | # Traj. | MEE_w | MEE_w+ | % Imp |``, then a legend."""
+def format_markdown(df: pd.DataFrame, title: str, note: str = "") -> str:
+    """The paper's layout: ``| Highway | # Traj. | MEE_w | MEE_w+ | % Imp |``, then a legend
+    and ``note`` (e.g. the options that produced the table)."""
     header = _header(df, MARKDOWN_HEADER)
     lines = [f"### {title}", "", _markdown_row(header)]
     lines.append("|" + "|".join([":---", *["---:"] * (len(header) - 1)]) + "|")
     lines += [_markdown_row(cells) for cells in _cells(df)]
     lines += ["", _legend(df), ""]
+    if note:
+        lines += [note, ""]
     return "\n".join(lines)
 
 
@@ -229,8 +232,9 @@ def format_console(df: pd.DataFrame, title: str) -> str:
     return "\n".join(out) + "\n"
 
 
-def write_table(df: pd.DataFrame, stem: str | Path, title: str) -> dict[str, Path]:
-    """Write ``<stem>.md`` (paper layout) and ``<stem>.csv`` (full precision), atomically.
+def write_table(df: pd.DataFrame, stem: str | Path, title: str, note: str = "") -> dict[str, Path]:
+    """Write ``<stem>.md`` (paper layout, ``note`` under it) and ``<stem>.csv`` (full
+    precision), atomically.
 
     Returns ``{"md": path, "csv": path}``. The suffixes are appended, so a stem such as
     ``tables/test.v2`` keeps its dot.
@@ -241,7 +245,7 @@ def write_table(df: pd.DataFrame, stem: str | Path, title: str) -> dict[str, Pat
         "md": stem.with_name(stem.name + ".md"),
         "csv": stem.with_name(stem.name + ".csv"),
     }
-    atomic_write_text(paths["md"], format_markdown(df, title))
+    atomic_write_text(paths["md"], format_markdown(df, title, note))
     atomic_write_text(paths["csv"], df.to_csv(index=False))
     log.info("wrote %s and %s", paths["md"], paths["csv"])
     return paths

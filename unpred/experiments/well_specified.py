@@ -59,11 +59,11 @@ from unpred.evaluation.statistics import paired_statistics
 from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals
 from unpred.experiments.known_answer import effect_of_z, position, run_check
 from unpred.experiments.two_stage import mee_under_weights
-from unpred.irl import IRLConfig, combine, fit_irl
+from unpred.irl import combine, fit_irl
 from unpred.irl.sampling import sample_laplace_demonstrations
 from unpred.irl.uncertainty import linearised_bootstrap
 from unpred.pipeline.run import load_run_config, run_stages
-from unpred.pipeline.stages import feature_config, fit_normaliser
+from unpred.pipeline.stages import feature_config, fit_normaliser, irl_section
 from unpred.planning.planner import PlannerConfig, plan
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
@@ -230,7 +230,7 @@ def check(
     # theta*'s normaliser, not one refitted on the draws: the learned weights are then in
     # theta*'s units and can be compared with it.
     normaliser = star.normaliser
-    irl_config = build(IRLConfig, cfg["irl"], "irl")
+    irl_config = irl_section(cfg).paper()
     # The placebo reads the same z series shuffled across neighbours and scenarios (or within
     # strata of slot, speed, gap and period): it has the aware reward's flexibility without its
     # information (the paper's caveat).

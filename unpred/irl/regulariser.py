@@ -11,8 +11,9 @@ Regularisation (``IRLConfig.regularisation``):
   negative definite without it, the last solve runs with theta_r = 0 exactly. When that never
   happens, the result keeps the final theta_r > 0 and says so. With the Newton solver
   (:func:`augmented_lagrangian_newton`) a round is ``IRLConfig.al_newton_steps`` projected
-  Newton steps over (theta, theta_r), warm-started, and the test for "every demonstration negative definite
-  without theta_r" runs at every accepted step instead of at the end of a round.
+  Newton steps over (theta, theta_r), warm-started, and the test for "every demonstration
+  negative definite without theta_r" runs at every accepted step instead of at the end of a
+  round.
 - ``fixed``: theta_r stays at ``IRLConfig.theta_r`` (0 allowed when the start is feasible).
 """
 

@@ -31,10 +31,11 @@ class IRLConfig:
 
     solver: "newton" (default), projected Newton (:mod:`unpred.irl.newton`), or "lbfgsb", the
     earlier L-BFGS-B solves with a Newton polish (:mod:`unpred.irl.bounded`); both reach the
-    same optimum, Newton in far fewer iterations. max_iter bounds the iterations of one solve of either; gtol and ftol are
-    L-BFGS-B's alone; newton_tol (relative to the larger of each weight and its standard error)
-    and al_newton_steps (steps per augmented-Lagrangian round before the multiplier moves;
-    the last round runs to convergence) are Newton's alone.
+    same optimum, Newton in far fewer iterations. max_iter bounds the iterations of one solve
+    of either; gtol and ftol are L-BFGS-B's alone; newton_tol (relative to the larger of
+    each weight and its standard error) and al_newton_steps (steps per augmented-Lagrangian
+    round before the multiplier moves; the last round runs to convergence) are Newton's
+    alone.
     """
 
     regularisation: str = "augmented_lagrangian"  # or "fixed"
@@ -115,7 +116,8 @@ class IRLResult:
     history: per solver iteration {"iteration", "outer", "log_likelihood", "theta",
     "theta_r"}.
     solver: the solver that ran (``IRLConfig.solver``); empty when the fit stopped before
-    any solve (unbounded in scale, no demonstrations).
+    any solve (unbounded in scale, no demonstrations). method: the likelihood fitted,
+    "demonstration" here (the paper's; :mod:`unpred.irl.estimator`).
     """
 
     status: str
@@ -146,6 +148,7 @@ class IRLResult:
     feature_names: list[str] = field(default_factory=list)
     history: list[dict[str, Any]] = field(default_factory=list)
     solver: str = ""
+    method: str = "demonstration"  # the likelihood (unpred.irl.estimator.METHODS)
 
     @property
     def converged(self) -> bool:

@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from unpred.irl.estimator import DEMONSTRATION, check_method
 from unpred.reward.features import feature_indices
 from unpred.unpredictability.sources import OBSERVED, check_source
 from unpred.utils.errors import ConfigError
@@ -32,10 +33,13 @@ Z_FEATURES = ("phi_pz", "phi_fz")
 @dataclass
 class RewardModel:
     """One entry of ``reward.models``: the features (names of
-    :data:`unpred.reward.features.FEATURE_NAMES`) and the z source their phi_pz / phi_fz read."""
+    :data:`unpred.reward.features.FEATURE_NAMES`), the z source their phi_pz / phi_fz read,
+    and the likelihood it is fitted by (``estimator``: demonstration | optimum; null: the
+    run's ``irl.method``)."""
 
     features: list[str]
     z: str = OBSERVED
+    estimator: str | None = None
 
 
 @dataclass
@@ -53,11 +57,12 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class ModelSpec:
-    """One reward model: its name, features and z source."""
+    """One reward model: its name, features, z source and estimator (irl.method)."""
 
     name: str
     features: tuple[str, ...]
     z: str = OBSERVED
+    estimator: str = DEMONSTRATION
 
     @property
     def reads_z(self) -> bool:
@@ -72,6 +77,8 @@ class ModelSpec:
 def model_specs(cfg: Mapping[str, Any]) -> dict[str, ModelSpec]:
     """Name -> ModelSpec of ``cfg['reward']['models']``, in config order, checked."""
     reward = build(RewardConfig, cfg["reward"], "reward")
+    run_method = str((cfg.get("irl") or {}).get("method", DEMONSTRATION))
+    check_method(run_method, "irl.method")
     specs = {}
     for name, model in reward.models.items():
         if model is None:
@@ -79,7 +86,13 @@ def model_specs(cfg: Mapping[str, Any]) -> dict[str, ModelSpec]:
         where = f"reward.models.{name}"
         features = tuple(str(f) for f in model.features)
         feature_indices(features)  # unknown names fail here, before any work
-        specs[str(name)] = ModelSpec(str(name), features, check_source(model.z, f"{where}.z"))
+        estimator = run_method if model.estimator is None else model.estimator
+        specs[str(name)] = ModelSpec(
+            str(name),
+            features,
+            check_source(model.z, f"{where}.z"),
+            check_method(estimator, f"{where}.estimator"),
+        )
     for needed in (BASELINE, AWARE):
         if needed not in specs:
             raise ConfigError(f"reward.models must define {needed!r} (has {sorted(specs)})")

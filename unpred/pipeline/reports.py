@@ -8,14 +8,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from unpred.evaluation.statistics import comparison_table, format_comparisons_markdown, verdict
-from unpred.irl import IRLResult
+from unpred.irl.estimator import result_from_dict
 from unpred.irl.uncertainty import (
     BootstrapResult,
     format_weights_markdown,
     weight_correlations,
     weight_table,
 )
-from unpred.pipeline.models import AWARE, BASELINE
+from unpred.pipeline.models import AWARE, BASELINE, model_specs
+from unpred.pipeline.provenance import options_note
 from unpred.pipeline.stages import FittedReward, IRLBootstrapConfig
 from unpred.utils.artefacts import atomic_write_text
 from unpred.utils.errors import ConfigError
@@ -49,14 +50,17 @@ def write_weights(rewards: dict[str, FittedReward], results_dir: Path, cfg) -> d
     confidence = build(IRLBootstrapConfig, cfg.get("irl_bootstrap"), "irl_bootstrap").confidence
     tables, frames, metrics = {}, [], {}
     for name, fitted in rewards.items():
-        result = IRLResult(**fitted.result)
+        result = result_from_dict(fitted.result)
         if result.status not in ("converged", "regularised", "not_converged"):
             continue
         boot = BootstrapResult.from_dict(fitted.bootstrap) if fitted.bootstrap else None
         features = list(fitted.reward.features)
         table = weight_table(features, result, boot, confidence)
         correlations = weight_correlations(features, result, boot)
-        tables[name] = (table, correlations)
+        label = name
+        if result.method != "demonstration":
+            label = f"{name} (fitted at the planner's optimum; Wald from the Fisher information)"
+        tables[label] = (table, correlations)
         frames.append(table.reset_index().assign(model=name))
         for pair, values in correlations.items():
             for kind, value in values.items():
@@ -64,6 +68,7 @@ def write_weights(rewards: dict[str, FittedReward], results_dir: Path, cfg) -> d
     if tables:
         level = int(round(100 * confidence))
         text = format_weights_markdown(tables, f"Learned weights with {level} % intervals")
+        text += options_note(cfg, model_specs(cfg)) + "\n"
         atomic_write_text(results_dir / "weights.md", text)
         atomic_write_text(
             results_dir / "weights.csv", pd.concat(frames, ignore_index=True).to_csv(index=False)

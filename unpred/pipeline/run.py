@@ -23,6 +23,7 @@ from unpred.data.prepare import PreparedData
 from unpred.evaluation.tables import format_console, results_table, write_table
 from unpred.pipeline import cache
 from unpred.pipeline.models import AWARE, BASELINE, controls, model_specs, scenes_sources
+from unpred.pipeline.provenance import configuration, estimator_metrics, options_note
 from unpred.pipeline.reports import write_paired
 from unpred.pipeline.results import headline, mee_per_model, per_dataset_mee
 from unpred.pipeline.stages import (
@@ -155,12 +156,20 @@ def tabulate(
     table = results_table(per_dataset, models)
     number = "I" if split == "train" else "II"
     title = f"Table {number}: MEE on the {split} lane changes{where} (m)"
-    paths = write_table(table, out_dir / "results" / f"table_{split}", title)
+    specs = model_specs(cfg)
+    note = options_note(cfg, specs)
+    paths = write_table(table, out_dir / "results" / f"table_{split}", title, note)
+    atomic_write_text(
+        out_dir / "results" / "configuration.json",
+        json.dumps(configuration(cfg, specs), indent=2) + "\n",
+    )
+    metrics.update(estimator_metrics(specs))
     log.info("table written to %s", ", ".join(str(p) for p in paths.values()))
     stem = out_dir / "results" / f"paired_{split}"
     paired_metrics, paired_text = write_paired(per_dataset, models, stem, split, eval_cfg, cfg)
     metrics.update(paired_metrics)
-    return Tabulated(plans, mee, metrics, format_console(table, title) + "\n" + paired_text)
+    console = format_console(table, title) + note + "\n"
+    return Tabulated(plans, mee, metrics, console + "\n" + paired_text)
 
 
 def summary(job: str, run_dir: Path, metrics: dict[str, float], seconds: float) -> None:

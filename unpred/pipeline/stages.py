@@ -33,11 +33,18 @@ from tqdm.auto import tqdm
 from unpred.data.prepare import PreparedData, prepare
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.splits import SPLITS
-from unpred.irl import IRLConfig, IRLResult, fit_irl
+from unpred.irl.estimator import (
+    DEMONSTRATION,
+    EstimatorConfig,
+    fingerprint_settings,
+    fit_reward,
+    result_from_dict,
+)
 from unpred.irl.uncertainty import (
     ACCEPTED_STATUSES,
     bootstrap_theta,
     linearised_bootstrap,
+    linearised_bootstrap_scores,
     used_demonstrations,
 )
 from unpred.pipeline.cache import read_json_artefact, record, write_json_artefact
@@ -251,6 +258,12 @@ class FittedReward:
     bootstrap: dict[str, Any] | None = None  # BootstrapResult.to_dict() of theta
 
 
+def irl_section(cfg: dict[str, Any]) -> EstimatorConfig:
+    """The ``irl`` section: the paper's fit, ``irl.method`` and ``irl.optimum``."""
+    values = {k: v for k, v in (cfg.get("irl") or {}).items() if k != "_target_"}
+    return build(EstimatorConfig, values, "irl")
+
+
 def feature_config(cfg: dict[str, Any]) -> FeatureConfig:
     return build(FeatureConfig, cfg["features"], "features")
 
@@ -277,11 +290,16 @@ def irl_stage(
         raise ConfigError("no training lane changes: nothing to learn a reward from")
     fitted: dict[str, FittedReward] = {}
     normalisers: dict[str, FeatureNormaliser] = {}
+    estimator = irl_section(cfg)
+    planner = build(PlannerConfig, cfg["planner"], "planner")
     for name, spec in model_specs(cfg).items():
         features, scenes = spec.features, sources[spec.scenes_source]
         train = scenes["train"]
+        settings = fingerprint_settings(estimator, spec.estimator)
+        if spec.estimator != DEMONSTRATION:
+            settings["planner"] = asdict(planner)  # the optimum fit plans
         fp = fingerprint(
-            {"features": config.to_dict(), "model": features, "irl": cfg["irl"]},
+            {"features": config.to_dict(), "model": features, **settings},
             parents=[scenes.fingerprint],
         )
         path = run_dir / "irl" / f"{name}.json"
@@ -299,19 +317,25 @@ def irl_stage(
         G, Hs = feature_derivatives(demos, demos.ego_actions, config, normaliser, features)
         bar = tqdm(desc=f"IRL {name}", unit="it", leave=False)
 
-        def on_iteration(entry: dict[str, Any], name=name, bar=bar, features=features) -> None:
+        def on_iteration(
+            method: str, entry: dict[str, Any], name=name, bar=bar, features=features
+        ) -> None:
             bar.update(1)
             if writer is not None:
+                # The paper's fit keeps its tags; the fit at the optimum that follows it gets
+                # its own, since both count iterations from 0.
+                tag = f"irl/{name}" if method == DEMONSTRATION else f"irl/{name}/{method}"
                 step = int(entry["iteration"])
-                writer.add_scalar(f"irl/{name}/log_likelihood", entry["log_likelihood"], step)
+                writer.add_scalar(f"{tag}/log_likelihood", entry["log_likelihood"], step)
                 for feature, value in zip(features, entry["theta"], strict=True):
-                    writer.add_scalar(f"irl/{name}/theta/{feature}", value, step)
+                    writer.add_scalar(f"{tag}/theta/{feature}", value, step)
 
-        irl_values = {k: v for k, v in cfg["irl"].items() if k != "_target_"}
-        irl_config = build(IRLConfig, irl_values, "irl")
-        result = fit_irl(G, Hs, irl_config, features, on_iteration)
+        result = fit_reward(
+            G, Hs, demos, features, config, normaliser, estimator, spec.estimator, planner,
+            on_iteration,
+        )  # fmt: skip
         bar.close()
-        log.info("IRL %s: %s; theta = %s", name, result.message, result.theta)
+        log.info("IRL %s (%s): %s; theta = %s", name, result.method, result.message, result.theta)
         if result.status in ("unbounded_in_scale", "no_demonstrations"):
             raise ConfigError(f"IRL for reward {name!r} failed: {result.message}")
         reward = LinearReward(result.theta_tensor(), features, config, normaliser)
@@ -347,24 +371,28 @@ def _bootstrap(
     if cached is not None:
         record(f"irl/{fitted.name}/bootstrap", "reused", path)
         return cached["bootstrap"]
-    if derivatives is None:
-        demos = train.to(torch_device(cfg))
-        reward = fitted.reward
-        derivatives = feature_derivatives(
-            demos, demos.ego_actions, reward.config, reward.normaliser, reward.features
-        )
-    G, Hs = derivatives
-    result = IRLResult(**fitted.result)
+    result = result_from_dict(fitted.result)
     common = dict(
         n_resamples=options.resamples, seed=int(cfg["seed"]), confidence=options.confidence
     )
-    if options.method == "linearised":
-        boot = linearised_bootstrap(G, Hs, result, **common)
+    if result.method != DEMONSTRATION:
+        # The fit at the optimum: one Fisher-scoring step per resample from its own scores,
+        # whatever irl_bootstrap.method says (a refit would replan every scenario per resample).
+        boot = linearised_bootstrap_scores(result.scores, result, **common)
     else:
-        G, Hs = used_demonstrations(G, Hs, result)
-        irl_values = {k: v for k, v in cfg["irl"].items() if k != "_target_"}
-        irl_config = build(IRLConfig, irl_values, "irl")
-        boot = bootstrap_theta(G, Hs, irl_config, result.feature_names, result.theta, **common)
+        if derivatives is None:
+            demos = train.to(torch_device(cfg))
+            reward = fitted.reward
+            derivatives = feature_derivatives(
+                demos, demos.ego_actions, reward.config, reward.normaliser, reward.features
+            )
+        G, Hs = derivatives
+        if options.method == "linearised":
+            boot = linearised_bootstrap(G, Hs, result, **common)
+        else:
+            G, Hs = used_demonstrations(G, Hs, result)
+            irl_config = irl_section(cfg).paper()
+            boot = bootstrap_theta(G, Hs, irl_config, result.feature_names, result.theta, **common)
     out = boot.to_dict()
     write_json_artefact(path, fp, {"bootstrap": out})
     record(f"irl/{fitted.name}/bootstrap", "computed", path)

@@ -446,6 +446,7 @@ def _result(
     info = point.fisher.sum(0).numpy()
     kkt, kkt_scaled = kkt_residuals(theta, grad, n_used)
     base["score"] = [float(v) for v in grad]
+    base["scores"] = point.grad[point.used].tolist()
     hessian = np.zeros((p + 1, p + 1))
     hessian[:p, :p] = -info
     se, at_bound, info_free, covariance = standard_errors(theta, hessian)

@@ -13,7 +13,7 @@ INITIAL_PLANS = ("best", "planner", "demonstration")
 CURVATURES = ("fisher_secant", "fisher")
 
 
-@dataclass(frozen=True)
+@dataclass  # not frozen: a node of the irl config section, which Hydra merges into
 class OptimumConfig:
     """Settings of :func:`unpred.irl.optimum.fit_optimum` (keys ``irl.optimum.*``).
 
@@ -130,7 +130,9 @@ class OptimumResult(IRLResult):
     score: (p,) sum_n dL_n/dtheta at theta; fisher: (p, p) summed Fisher information;
     starts: one summary per start ({"start", "theta_start", "theta", "log_likelihood",
     "n_used", "n_saddle", "n_not_converged", "iterations", "status", "message",
-    "n_switched", "log_likelihood_cold", "n_cold_differs", "kept"}); timing: seconds of
+    "n_switched", "log_likelihood_cold", "n_cold_differs", "kept"}); scores: (n_used, p)
+    the per-scenario dL_n/dtheta at theta (the linearised bootstrap's input); start_fit: the
+    paper's fit the pipeline started from (``unpred.irl.estimator.fit_reward``); timing: seconds of
     "planning", "derivatives" (G, H and the third derivatives at the plans), "likelihood"
     (value, gradient, Fisher) and "total".
     """
@@ -146,3 +148,5 @@ class OptimumResult(IRLResult):
     fisher: list[list[float]] = field(default_factory=list)
     starts: list[dict[str, Any]] = field(default_factory=list)
     timing: dict[str, float] = field(default_factory=dict)
+    scores: list[list[float]] = field(default_factory=list)
+    start_fit: dict[str, Any] = field(default_factory=dict)

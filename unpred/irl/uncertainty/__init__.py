@@ -18,6 +18,7 @@ from unpred.irl.uncertainty.bootstrap import (
     BootstrapResult,
     bootstrap_theta,
     linearised_bootstrap,
+    linearised_bootstrap_scores,
     used_demonstrations,
 )
 from unpred.irl.uncertainty.tables import (
@@ -39,6 +40,7 @@ __all__ = [
     "bootstrap_theta",
     "format_weights_markdown",
     "linearised_bootstrap",
+    "linearised_bootstrap_scores",
     "used_demonstrations",
     "wald_intervals",
     "weight_correlations",

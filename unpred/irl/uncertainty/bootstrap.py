@@ -285,15 +285,35 @@ def linearised_bootstrap(
     theta_b = max(0, theta_hat + Sigma_free sum_n (c_bn - 1) dL_n/dtheta_free), weights at
     the bound staying 0 (module docstring). Same seed, same result.
     """
+    _check_start(np.asarray(result.theta, dtype=float), len(result.theta))
+    G, Hs = used_demonstrations(G, Hs, result)
+    scores = laplace_value_and_grad(result.theta, G, Hs, result.theta_r).grad.cpu().numpy()
+    return linearised_bootstrap_scores(
+        scores, result, n_resamples=n_resamples, seed=seed, confidence=confidence
+    )
+
+
+def linearised_bootstrap_scores(
+    scores: np.ndarray,
+    result: IRLResult,
+    *,
+    n_resamples: int = 2000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> BootstrapResult:
+    """:func:`linearised_bootstrap` from the per-demonstration scores (N, p) at ``result``'s
+    theta and its covariance: any likelihood's, e.g. the fit at the planner's optimum
+    (``OptimumResult.scores``, covariance from the Fisher information)."""
     names = list(result.feature_names)
     if n_resamples < 2:
         raise ConfigError(f"n_resamples must be >= 2, got {n_resamples}")
     normal_quantile(confidence)
     theta = np.asarray(result.theta, dtype=float)
     start = _check_start(theta, len(theta))
-    G, Hs = used_demonstrations(G, Hs, result)
-    n = G.shape[0]
-    scores = laplace_value_and_grad(theta, G, Hs, result.theta_r).grad.cpu().numpy()  # (N, p)
+    scores = np.asarray(scores, dtype=float).reshape(-1, len(theta))
+    n = scores.shape[0]
+    if n == 0:
+        raise ConfigError("the linearised bootstrap needs the scores of at least one demonstration")
     free = np.flatnonzero(theta > 0)
     cov = as_float_array(result.covariance)[np.ix_(free, free)]
     rng = np.random.default_rng(seed)

@@ -1,0 +1,142 @@
+"""Which likelihood a reward is fitted by (``irl.method``), and the fit itself.
+
+- ``demonstration`` (default, the paper's): the Laplace expansion around each demonstration
+  (:func:`unpred.irl.fit_irl`, docs/method/irl.md).
+- ``optimum``: the Laplace model centred at the planner's optimum (:func:`unpred.irl.optimum.
+  fit_optimum`, docs/method/optimum.md), a normalised density that is exact on the
+  well-specified world. It starts from the paper's estimate, fitted first on the same
+  demonstrations, and reports that start beside its own result (``start_fit``).
+
+The ``irl`` config section is :class:`EstimatorConfig`: every key of
+:class:`~unpred.irl.result.IRLConfig` (the paper's fit, used by both methods) plus ``method``
+and ``optimum`` (the keys of :class:`~unpred.irl.optimum.OptimumConfig`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from unpred.data.scenarios import ScenarioBatch
+from unpred.irl.optimum import OptimumConfig, OptimumResult, fit_optimum
+from unpred.irl.result import IRLConfig, IRLResult
+from unpred.irl.solver import fit_irl
+from unpred.planning.planner import PlannerConfig
+from unpred.reward.features import FeatureConfig, FeatureNormaliser
+from unpred.utils.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+DEMONSTRATION, OPTIMUM = "demonstration", "optimum"
+METHODS = (DEMONSTRATION, OPTIMUM)
+NOT_A_START = ("unbounded_in_scale", "no_demonstrations")
+"""Statuses of the paper's fit that leave no theta to start the optimum fit from."""
+
+
+@dataclass
+class EstimatorConfig(IRLConfig):
+    """The ``irl`` section: the paper's fit (:class:`IRLConfig`'s keys), the method, and the
+    settings of the fit at the optimum.
+
+    - method: "demonstration" (the paper's likelihood) or "optimum" (the Laplace model at the
+      planner's optimum, started from the paper's estimate)
+    - optimum: :class:`OptimumConfig` (``irl.optimum.*``), read with method "optimum"
+    """
+
+    method: str = DEMONSTRATION
+    optimum: OptimumConfig = field(default_factory=OptimumConfig)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_method(self.method, "irl.method")
+
+    def paper(self) -> IRLConfig:
+        """The settings of the paper's fit alone."""
+        return IRLConfig(**{f.name: getattr(self, f.name) for f in fields(IRLConfig)})
+
+
+def check_method(method: str, where: str) -> str:
+    if method not in METHODS:
+        raise ConfigError(f"{where}={method!r}; expected one of {METHODS}")
+    return method
+
+
+def fingerprint_settings(config: EstimatorConfig, method: str) -> dict[str, Any]:
+    """What a fit by ``method`` depends on: the paper's settings, and the optimum's when it
+    is used (so a demonstration fit's cache survives a change of ``irl.optimum``)."""
+    out: dict[str, Any] = {"irl": config.paper().__dict__.copy(), "method": method}
+    if method == OPTIMUM:
+        out["optimum"] = config.optimum.__dict__.copy()
+    return out
+
+
+def fit_reward(
+    G: Tensor,
+    Hs: Tensor,
+    scenes: ScenarioBatch,
+    features: Sequence[str],
+    feature_config: FeatureConfig,
+    normaliser: FeatureNormaliser,
+    config: EstimatorConfig,
+    method: str,
+    planner: PlannerConfig,
+    callback: Callable[[str, dict[str, Any]], None] | None = None,
+) -> IRLResult:
+    """theta >= 0 of one reward by ``method``.
+
+    Args:
+        G (N, p, D), Hs (N, p, D, D): the features' derivatives at the demonstrations
+            (the paper's likelihood; also the optimum fit's start).
+        scenes: the N scenarios; their ego actions are the demonstrations.
+        features: the p feature names; feature_config, normaliser: as the reward's.
+        config: the ``irl`` section; method: "demonstration" or "optimum".
+        planner: the planner's settings (the optimum fit plans with them).
+        callback: called as callback(method, history entry) at every solver iteration.
+
+    Returns:
+        The paper's IRLResult, or an OptimumResult whose ``start_fit`` summarises the paper's
+        fit it started from. When the paper's fit leaves no start, its result is returned.
+    """
+    check_method(method, "irl.method")
+
+    def relay(name: str) -> Callable[[dict[str, Any]], None] | None:
+        if callback is None:
+            return None
+        return lambda entry: callback(name, entry)
+
+    paper = fit_irl(G, Hs, config.paper(), features, relay(DEMONSTRATION))
+    if method == DEMONSTRATION or paper.status in NOT_A_START:
+        return paper
+    theta0 = torch.as_tensor(paper.theta, dtype=torch.float64).clamp_min(0.0)
+    if not bool(torch.isfinite(theta0).all()) or float(theta0.sum()) <= 0:
+        theta0 = torch.ones(len(features), dtype=torch.float64)
+    result = fit_optimum(
+        scenes, features, feature_config, normaliser, theta0, config.optimum, planner,
+        relay(OPTIMUM),
+    )  # fmt: skip
+    result.start_fit = {
+        "method": DEMONSTRATION,
+        "status": paper.status,
+        "message": paper.message,
+        "theta": paper.theta,
+        "log_likelihood": paper.log_likelihood,
+        "n_used": paper.n_used,
+        "standard_errors": paper.standard_errors,
+    }
+    log.info(
+        "optimum fit: %s; theta %s (the paper's start: %s)", result.message, result.theta,
+        paper.theta,
+    )  # fmt: skip
+    return result
+
+
+def result_from_dict(data: dict[str, Any]) -> IRLResult:
+    """An IRLResult or OptimumResult back from its ``to_dict()``, by its ``method``."""
+    if data.get("method") == OPTIMUM:
+        return OptimumResult(**data)
+    return IRLResult(**data)
