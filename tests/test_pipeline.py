@@ -224,8 +224,12 @@ def test_a_model_fitted_at_the_optimum_beside_the_papers(trained, tmp_path):
     assert boot["bootstrap"]["n_demonstrations"] == ours["n_used"]
     evaluate_job(
         eval_config(
-            copy, "splits=[train]", "two_stage.splits=[]", "zigzag.enabled=false",
-            "figures.scenarios=0", "figures.animate=false",
+            copy,
+            "splits=[train]",
+            "two_stage.splits=[]",
+            "zigzag.enabled=false",
+            "figures.scenarios=0",
+            "figures.animate=false",
         )  # fmt: skip
     )
     weights = (copy / "results" / "weights.md").read_text()
