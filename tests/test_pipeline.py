@@ -187,6 +187,37 @@ def test_well_specified_check_on_the_runs_own_predictor_z(trained):
         check(run_dir, z="observed", resamples=2, feature_overrides={"t_p": 2.0})
 
 
+@pytest.mark.slow
+def test_calibration_replicates_as_a_joblib_multirun_resume_and_report(trained, tmp_path):
+    run_dir, _, _ = trained
+    study = tmp_path / "study"
+    args = [
+        "-m",
+        f"run_dir={run_dir}",
+        f"out_dir={study}",
+        "condition=planted,absent",
+        "replicate=0",
+        "resamples=3",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+    ]
+    first = run_module("unpred.experiments.calibration", *args)
+    assert first.returncode == 0, first.stderr[-2000:]
+    records = sorted((study / "replicates").glob("*/*.json"))
+    assert [p.name for p in records] == ["absent-000.json", "planted-000.json"]
+    planted = json.loads(records[1].read_text())
+    assert planted["theta_star"][5] == 3.0 and isinstance(planted["found"], bool)
+    assert json.loads(records[0].read_text())["theta_star"][5] == 0.0
+    stamps = [p.stat().st_mtime_ns for p in records]
+    again = run_module("unpred.experiments.calibration", *args)  # resumes: nothing to redo
+    assert again.returncode == 0 and [p.stat().st_mtime_ns for p in records] == stamps
+    report = run_module("unpred.experiments.calibration_report", f"out_dir={study}")
+    assert report.returncode == 0, report.stderr[-2000:]
+    (row,) = json.loads((study / "report" / "calibration.json").read_text())
+    assert row["n_planted"] == row["n_null"] == 1 and row["power"] in (0.0, 1.0)
+
+
 def test_rerun_reuses_every_stage(trained):
     run_dir, data_dir, objective = trained
     cache.STAGE_LOG.clear()
@@ -269,6 +300,17 @@ def run_script(script: str, *args: str, **kwargs) -> subprocess.CompletedProcess
         timeout=600,
         env={**os.environ, "OMP_NUM_THREADS": "1"},
         **kwargs,
+    )
+
+
+def run_module(module: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", module, *args],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
     )
 
 

@@ -59,9 +59,10 @@ from unpred.evaluation.statistics import paired_statistics
 from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals
 from unpred.experiments.known_answer import effect_of_z, position, run_check
 from unpred.experiments.two_stage import mee_under_weights
-from unpred.irl import combine, fit_irl
+from unpred.irl import combine
+from unpred.irl.estimator import DEMONSTRATION, check_method, fit_reward
 from unpred.irl.sampling import sample_laplace_demonstrations
-from unpred.irl.uncertainty import linearised_bootstrap
+from unpred.irl.uncertainty import linearised_bootstrap, linearised_bootstrap_scores
 from unpred.pipeline.run import load_run_config, run_stages
 from unpred.pipeline.stages import feature_config, fit_normaliser, irl_section
 from unpred.planning.planner import PlannerConfig, plan
@@ -100,6 +101,7 @@ class WellSpecifiedConfig:
     z_shrink: str | None = None  # replaces features.z_shrink (null: the run's)
     z_features: str | None = None  # replaces features.z_features (null: the run's)
     placebo: str = SHUFFLED  # the placebo z: shuffled or stratified
+    estimator: str = DEMONSTRATION  # the likelihood of every fit: demonstration or optimum
     resamples: int = 100  # linearised-bootstrap resamples of every fit (two-stage intervals)
     seed: int = 0  # of the Laplace draws, the placebo's shuffle and the resamples
     out: str | None = None  # also write the report to this file
@@ -166,11 +168,18 @@ def laplace_demonstrations(
     return out, counts
 
 
-def _fit(train: ScenarioBatch, features, config, normaliser, irl_config):
-
+def _fit(train: ScenarioBatch, features, config, normaliser, irl_config, estimator, planner):
+    """(result, G, Hs) of one fit by ``estimator`` (``irl.method``) on ``train``."""
     G, Hs = feature_derivatives(train, train.ego_actions, config, normaliser, features)
-    result = fit_irl(G, Hs, irl_config, features)
+    result = fit_reward(G, Hs, train, features, config, normaliser, irl_config, estimator, planner)
     return result, G, Hs
+
+
+def _bootstrap(result, G: torch.Tensor, Hs: torch.Tensor, resamples: int, seed: int):
+    """The linearised bootstrap of a fit: from its own scores for a fit at the optimum."""
+    if result.method == DEMONSTRATION:
+        return linearised_bootstrap(G, Hs, result, n_resamples=resamples, seed=seed)
+    return linearised_bootstrap_scores(result.scores, result, n_resamples=resamples, seed=seed)
 
 
 def check(
@@ -183,6 +192,7 @@ def check(
     statistic: str = "median",
     feature_overrides: dict[str, Any] | None = None,
     placebo: str = SHUFFLED,
+    estimator: str = DEMONSTRATION,
 ) -> tuple[bool, str, dict[str, Any]]:
     """(passed, Markdown report, numbers) of the well-specified check on one training run,
     with z from the run's source ``z``, decided on the two-stage interval of ``statistic``.
@@ -191,8 +201,10 @@ def check(
     phi_d..phi_f weights stay the run's baseline weights, so only keys that leave those five
     features unchanged (``Z_ONLY_FEATURE_KEYS``) keep theta* meaningful; with ``z_features:
     increment`` the planted weights are those of the increments. ``placebo`` is the z source
-    of the placebo fit (``PLACEBO_SOURCES``).
+    of the placebo fit (``PLACEBO_SOURCES``). ``estimator``: the likelihood of all three fits
+    (``irl.method``: demonstration, the paper's, or optimum).
     """
+    check_method(estimator, "estimator")
 
     if statistic not in STATISTICS:
         raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
@@ -230,7 +242,7 @@ def check(
     # theta*'s normaliser, not one refitted on the draws: the learned weights are then in
     # theta*'s units and can be compared with it.
     normaliser = star.normaliser
-    irl_config = irl_section(cfg).paper()
+    irl_config = irl_section(cfg)
     # The placebo reads the same z series shuffled across neighbours and scenarios (or within
     # strata of slot, speed, gap and period): it has the aware reward's flexibility without its
     # information (the paper's caveat).
@@ -244,14 +256,16 @@ def check(
     )
     fits, mee, boots = {}, {}, {}
     for name, features, sets in models:
-        result, G, Hs = _fit(sets["train"], features, config, normaliser, irl_config)
+        result, G, Hs = _fit(
+            sets["train"], features, config, normaliser, irl_config, estimator, planner
+        )
         if result.status in ("unbounded_in_scale", "no_demonstrations"):
             raise DataError(f"IRL for {name} on the drawn demonstrations: {result.message}")
         reward = LinearReward(result.theta_tensor(), features, config, normaliser)
         fits[name] = result
         out = plan(sets["test"], reward, planner)
         mee[name] = mean_euclidean_error(out.states, sets["test"].ego_states)
-        boot = linearised_bootstrap(G, Hs, result, n_resamples=resamples, seed=seed)
+        boot = _bootstrap(result, G, Hs, resamples, seed)
         del G, Hs
         thetas = torch.as_tensor(boot.theta_array(), dtype=torch.float64)
         boots[name] = mee_under_weights(sets["test"], reward, thetas, planner)
@@ -277,6 +291,7 @@ def check(
         "z_shrink": config.z_shrink,
         "z_features": config.z_features,
         "placebo": placebo,
+        "estimator": estimator,
         "statistic": statistic,
         "theta_star": theta_star.tolist(),
         "theta": {name: list(fit.theta) for name, fit in fits.items()},
@@ -296,7 +311,8 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
     lines = [
         f"### Well-specified known-answer check (z: {z}, c_p = {numbers['c_p']:.3g}, "
         f"c_f = {numbers['c_f']:.3g}, z_shrink {numbers['z_shrink']}, z_features "
-        f"{numbers['z_features']}, placebo {numbers['placebo']}; drawn test lane changes)",
+        f"{numbers['z_features']}, placebo {numbers['placebo']}, estimator "
+        f"{numbers['estimator']}; drawn test lane changes)",
         "",
         f"- theta* ({', '.join(FEATURE_NAMES)}): {weights(numbers['theta_star'])}",
     ]
@@ -360,6 +376,7 @@ def well_specified_check(options: WellSpecifiedConfig) -> int:
             statistic=options.statistic,
             feature_overrides=feature_overrides,
             placebo=options.placebo,
+            estimator=options.estimator,
         )
         return passed, text
 
