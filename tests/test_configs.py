@@ -15,7 +15,7 @@ from hydra_plugins.hydra_optuna_sweeper.optuna_sweeper import OptunaSweeper
 from omegaconf import OmegaConf, open_dict
 
 from unpred.data.synthetic import SyntheticConfig
-from unpred.irl import IRLConfig
+from unpred.irl.estimator import EstimatorConfig
 from unpred.pipeline.models import model_specs
 from unpred.planning.planner import PlannerConfig
 from unpred.reward.features import FeatureConfig
@@ -98,7 +98,7 @@ def test_train_config_composes_for_every_dataset(data, tmp_path):
     assert resolved["data"]["reader"] in ("ngsim", "highd")
     assert HydraConfig.get().run.dir == f"outputs/{resolved['data']['name']}/default"
     assert build(FeatureConfig, resolved["features"], "features") == FeatureConfig()
-    assert build(IRLConfig, resolved["irl"], "irl") == IRLConfig()
+    assert build(EstimatorConfig, resolved["irl"], "irl") == EstimatorConfig()
     assert build(PlannerConfig, resolved["planner"], "planner") == PlannerConfig()
     assert isinstance(check(cfg), TrainConfig)
     specs = model_specs(resolved)
