@@ -115,6 +115,7 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
         paired = (run_dir / "results" / f"paired_{split}.md").read_text()
         assert "| pooled |" in paired and "Wilcoxon" in paired
         assert "MEE_placebo_shuffled - MEE_unpredictability" in paired
+        assert "Options: irl.method=demonstration" in paired and "Options: irl.method" in table
         assert re.search(r"- unpredictability (beats|does not differ)", paired)
     assert metrics["test/diff_ci_low"] <= metrics["test/diff_mean"] <= metrics["test/diff_ci_high"]
     vs = "test/placebo_noise_vs_unpredictability"
@@ -127,7 +128,7 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
         median = f"test/two_stage_median/{pair}"
         assert metrics[f"{median}/ci_low"] <= metrics[f"{median}/ci_high"]
     two_stage = (run_dir / "results" / "two_stage_test.md").read_text()
-    assert "over training and test resamples" in two_stage
+    assert "over training and test resamples" in two_stage and "Not the paper's" in two_stage
     resampled = run_dir / "plans" / "unpredictability-test-resampled.pt"
     assert resampled.is_file() and not (run_dir / "results" / "two_stage_train.md").exists()
     figures = run_dir / "figures"

@@ -27,6 +27,7 @@ from unpred.evaluation.metrics import mean_euclidean_error
 from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals, two_stage_verdict
 from unpred.pipeline.cache import record
 from unpred.pipeline.models import model_specs
+from unpred.pipeline.provenance import options_note
 from unpred.pipeline.run import Tabulated, tabulate
 from unpred.pipeline.stages import FittedReward, ScenarioSets, torch_device
 from unpred.planning.planner import PlannerConfig, plan
@@ -237,7 +238,8 @@ def two_stage_report(
         f"{split} lane changes under them and resamples those trajectories once: the interval "
         "covers the training sample's variability as well as the test sample's."
     )
-    text = "\n".join([title, "", intro, "", *lines, ""])
+    note = options_note(cfg, model_specs(cfg))
+    text = "\n".join([title, "", intro, "", *lines, "", note, ""])
     results = run_dir / "results"
     atomic_write_text(results / f"two_stage_{split}.md", text)
     atomic_write_text(results / f"two_stage_{split}.csv", pd.DataFrame(rows).to_csv(index=False))

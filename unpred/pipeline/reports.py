@@ -99,6 +99,7 @@ def write_paired(
     verdicts = [verdict(df, BASELINE, AWARE)] + [verdict(df, c, AWARE) for c in extra]
     title = f"Paired MEE differences on the {split} lane changes"
     text = format_comparisons_markdown(df, title, verdicts)
+    text += "\n" + options_note(cfg, model_specs(cfg)) + "\n"
     atomic_write_text(stem.with_suffix(".md"), text)
     atomic_write_text(stem.with_suffix(".csv"), df.to_csv(index=False))
     metrics = {}
