@@ -21,8 +21,9 @@ from unpred.irl import (
     null_direction,
     smallest_regulariser,
 )
+from unpred.irl.bounded import Penalty
 from unpred.irl.likelihood import cholesky_factor, combine, laplace_derivatives, laplace_point
-from unpred.irl.newton import box_newton_step
+from unpred.irl.newton import _line_search, box_newton_step
 from unpred.irl.regulariser import smallest_shift
 from unpred.irl.sampling import sample_laplace_demonstrations
 from unpred.planning.planner import PlannerConfig, plan
@@ -642,3 +643,22 @@ def test_known_answer_on_lane_change_features(p, n, seed):
     cosine = float(theta @ theta_star / (theta.norm() * theta_star.norm()))
     assert cosine >= 0.99, (cosine, res.theta, theta_star, sample.redrawn)
     assert float(theta.norm() / theta_star.norm()) == pytest.approx(1.0, abs=0.1)
+
+
+def test_an_extrapolated_step_keeps_theta_r_above_the_rounds_floor():
+    # L_n = log(theta + theta_r) + const here (G = 0, H = -I): with a large multiplier the
+    # penalised objective keeps rising as theta_r falls, so the line search extrapolates; the
+    # projection of a doubled step must keep theta_r at its floor, not put it at 0 (where the
+    # next round would start on the edge of the positive-definite set).
+    G = torch.zeros(3, 1, 2, dtype=torch.float64)
+    Hs = -torch.eye(2, dtype=torch.float64).expand(3, 1, 2, 2).clone()
+    x = np.array([1.0, 0.5])
+    step = np.array([0.0, -(1.0 - 0.03) * 0.5])
+    penalty = Penalty(lam=10.0, mu=0.0)
+    start = laplace_point(x[:1], G, Hs, float(x[1]))
+    value = start.total - 3 * penalty.lam * x[1]
+    gain = 3 * (10.0 - 1.0 / 1.5) * 0.97 * 0.5  # -dobjective/dtheta_r times the step
+    trial = _line_search(G, Hs, x, step, (value, gain, 1e-12), 2, penalty, 0.03 * 0.5)
+    assert trial.theta_r == pytest.approx(0.015)
+    unfloored = _line_search(G, Hs, x, step, (value, gain, 1e-12), 2, penalty)
+    assert unfloored.theta_r == 0.0  # what the floor prevents

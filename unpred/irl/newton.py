@@ -239,7 +239,8 @@ def newton_solve(
                 continue
             message = "Newton step below tolerance"
             break
-        trial = _line_search(G, Hs, x, step, (value, gain, rounding), q, penalty)
+        r_least = r_floor * x[p] if free_r else 0.0
+        trial = _line_search(G, Hs, x, step, (value, gain, rounding), q, penalty, r_least)
         if trial is None:
             if not want_exact:
                 want_exact = True
@@ -290,6 +291,7 @@ def _line_search(
     at_x: tuple[float, float, float],
     q: int,
     penalty: Penalty,
+    r_least: float = 0.0,
 ) -> LaplacePoint | None:
     """The factors at x + alpha step for the first alpha = 1, 1/2, ... where every A is
     positive definite and the Armijo condition holds (to rounding), then for alpha doubled
@@ -297,7 +299,9 @@ def _line_search(
     (the quadratic model can be far too curved far from the optimum); None if no alpha works.
 
     x: (p+1,) theta and theta_r; step: (q,), for the first q of them (x + step >= 0); at_x:
-    (objective, first-order gain of the full step, rounding of the objective) at x.
+    (objective, first-order gain of the full step, rounding of the objective) at x;
+    r_least: the least theta_r a trial may have (the step floor of an augmented-Lagrangian
+    round), kept by the projection of the extrapolated steps too.
     """
     n, p = G.shape[0], G.shape[1]
     value, gain, rounding = at_x
@@ -307,6 +311,8 @@ def _line_search(
         # projected on the box.
         trial_x = x.copy()
         trial_x[:q] = np.maximum(x[:q] + alpha * step, 0.0)
+        if q > p:
+            trial_x[p] = max(trial_x[p], r_least)
         trial = laplace_point(trial_x[:p], G, Hs, float(trial_x[p]))
         return trial, (_penalised(trial, q, penalty, n) if trial.all_ok else -math.inf)
 
