@@ -22,7 +22,7 @@ import scipy.optimize
 import torch
 from torch import Tensor
 
-from unpred.irl.likelihood import cholesky_factor, combine
+from unpred.irl.likelihood import cholesky_factor, combine, default_chunk
 from unpred.utils.errors import ConfigError, DataError
 
 
@@ -49,21 +49,37 @@ def check_symmetric(Hs: Tensor, finite: Tensor, feature_names: Sequence[str]) ->
 
     Only the demonstrations where ``finite`` (N,) is True are checked. Cholesky reads one
     triangle and the gradient contracts the whole matrix, so an asymmetric input would make
-    value and gradient disagree; 1e-6 relative is far above rounding.
+    value and gradient disagree; 1e-6 relative is far above rounding. One pass over Hs, a few
+    demonstrations at a time so that the temporaries stay in cache.
     """
-    for j, name in enumerate(feature_names):
-        Hj = Hs[:, j]
-        asym = (Hj - Hj.mT).abs().amax(dim=(-2, -1))
-        size = Hj.abs().amax(dim=(-2, -1))
-        bad = finite & (asym > 1e-6 * size)
-        if bool(bad.any()):
-            n = int(torch.nonzero(bad)[0])
-            raise DataError(
-                f"Hessian not symmetric (max |H - H^T| = {float(asym[n]):.3g}, |H| = "
-                f"{float(size[n]):.3g})",
-                row=n + 1,
-                column=name,
-            )
+    n = Hs.shape[0]
+    chunk = default_chunk(Hs.device, 8)
+    asym = torch.empty(Hs.shape[:2], dtype=Hs.dtype, device=Hs.device)  # (N, p)
+    size = torch.empty_like(asym)
+    for start in range(0, n, chunk):
+        Hc = Hs[start : start + chunk]
+        asym[start : start + chunk] = (Hc - Hc.mT).abs().amax(dim=(-2, -1))
+        size[start : start + chunk] = Hc.abs().amax(dim=(-2, -1))
+    bad = finite[:, None] & (asym > 1e-6 * size)
+    if bool(bad.any()):
+        # the first demonstration, then its first feature, as a row-by-row reading finds them
+        row, j = (int(v) for v in torch.nonzero(bad)[0])
+        raise DataError(
+            f"Hessian not symmetric (max |H - H^T| = {float(asym[row, j]):.3g}, |H| = "
+            f"{float(size[row, j]):.3g})",
+            row=row + 1,
+            column=feature_names[j],
+        )
+
+
+def finite_demonstrations(G: Tensor, Hs: Tensor) -> Tensor:
+    """(N,) True where G[n] and Hs[n] are finite; Hs read a few demonstrations at a time."""
+    chunk = default_chunk(Hs.device, 8)
+    finite = torch.isfinite(G).all(dim=(1, 2))
+    for start in range(0, Hs.shape[0], chunk):
+        sl = slice(start, start + chunk)
+        finite[sl] &= torch.isfinite(Hs[sl]).flatten(1).all(dim=1)
+    return finite
 
 
 def _max_min_eigenvalue(B: Tensor) -> float:
@@ -105,7 +121,11 @@ def _candidate_directions(Hs: Tensor) -> Tensor:
     is alone).
     """
     p = Hs.shape[1]
-    size = Hs.abs().amax(dim=(0, 2, 3)).clamp_min(1e-300)
+    chunk = default_chunk(Hs.device, 8)
+    size = torch.stack(
+        [Hs[s : s + chunk].abs().amax(dim=(0, 2, 3)) for s in range(0, Hs.shape[0], chunk)]
+    ).amax(0)
+    size = size.clamp_min(1e-300)
     eye = torch.eye(p, dtype=Hs.dtype, device=Hs.device)
     pairs = [eye[i] + eye[j] for i in range(p) for j in range(i + 1, p)]
     return torch.stack([torch.ones(p, dtype=Hs.dtype, device=Hs.device), *eye, *pairs]) / size
@@ -124,7 +144,7 @@ def screen_demonstrations(
 
     Returns (keep (N,) bool, excluded [{"index", "reason"}]).
     """
-    finite = torch.isfinite(G).all(dim=(1, 2)) & torch.isfinite(Hs).flatten(1).all(dim=1)
+    finite = finite_demonstrations(G, Hs)
     excluded = [
         {"index": int(i), "reason": "non-finite gradient or Hessian"}
         for i in torch.nonzero(~finite).flatten()
@@ -132,7 +152,9 @@ def screen_demonstrations(
     keep = finite.clone()
     idx = torch.nonzero(finite).flatten()
     if len(idx):
-        _, A = combine(theta_start, G[idx], Hs[idx])
+        # Indexing copies Hs (N p D^2 values): only when some demonstration is left out.
+        whole = len(idx) == G.shape[0]
+        _, A = combine(theta_start, G if whole else G[idx], Hs if whole else Hs[idx])
         idx = idx[~cholesky_factor(A)[1]]
     if len(idx):
         for w in _candidate_directions(Hs[idx]):
