@@ -22,6 +22,7 @@ OPTIONS = {
     "c_p": 3e5,
     "c_f": 3e5,
     "theta_pz": 3.0,
+    "bootstrap": "linearised",
 }
 
 
@@ -86,3 +87,8 @@ def test_replicate_paths_separate_configurations_and_conditions(tmp_path):
         CalibrationConfig(run_dir=str(tmp_path), condition="maybe")
     with pytest.raises(ConfigError, match="estimator"):
         CalibrationConfig(run_dir=str(tmp_path), estimator="exact")
+    refit = CalibrationConfig(run_dir=str(tmp_path), condition="absent", bootstrap="refit")
+    assert replicate_path(refit).parent.name.endswith("_refit")
+    assert replicate_path(refit).parent != replicate_path(a).parent
+    with pytest.raises(ConfigError, match="refit needs estimator=demonstration"):
+        CalibrationConfig(run_dir=str(tmp_path), bootstrap="refit", estimator="optimum")

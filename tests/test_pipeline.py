@@ -182,6 +182,10 @@ def test_well_specified_check_on_the_runs_own_predictor_z(trained):
     assert numbers["theta_star"][5:] == [3.0, 0.0]
     assert all(w >= 0 for values in theta.values() for w in values)
     assert theta["placebo"] != theta["z_observed"]  # the shuffled z is another feature
+    _, text, refit = check(run_dir, theta_pz=3.0, resamples=2, z="observed", bootstrap="refit")
+    assert "refit bootstrap" in text and refit["bootstrap"] == "refit"
+    assert refit["comparisons"]["baseline"]["two_stage"]["median"]["n_resamples"] == 2
+    assert refit["theta"] == theta  # the same draws and fits; only the resampled weights differ
     with pytest.raises(DataError, match="no 'labels' z source"):
         check(run_dir, z="labels", resamples=2)
     with pytest.raises(DataError, match=r"\['t_p'\] change the baseline features"):

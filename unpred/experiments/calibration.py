@@ -41,7 +41,7 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
-from unpred.experiments.well_specified import PLACEBO_SOURCES, check
+from unpred.experiments.well_specified import BOOTSTRAPS, PLACEBO_SOURCES, check
 from unpred.irl.estimator import DEMONSTRATION, check_method
 from unpred.unpredictability.sources import SHUFFLED
 from unpred.utils.artefacts import atomic_write_text
@@ -56,7 +56,17 @@ CONFIG_NAME = "calibration"
 CONDITIONS = ("planted", "absent")
 """theta* with the planted z weight, or with none (the null hypothesis; "null" would read as
 YAML's null on a command line)."""
-OPTION_KEYS = ("estimator", "z", "z_features", "z_shrink", "placebo", "c_p", "c_f", "theta_pz")
+OPTION_KEYS = (
+    "estimator",
+    "z",
+    "z_features",
+    "z_shrink",
+    "placebo",
+    "c_p",
+    "c_f",
+    "theta_pz",
+    "bootstrap",
+)
 """The options that make one configuration of the study (its replicates are pooled)."""
 
 
@@ -76,7 +86,8 @@ class CalibrationConfig:
     placebo: str = SHUFFLED  # the placebo z: shuffled or stratified
     c_p: float | None = None  # replaces the run's c_p (null: the run's)
     c_f: float | None = None  # replaces the run's c_f (null: the run's)
-    resamples: int = 50  # linearised-bootstrap resamples of every fit (two-stage intervals)
+    resamples: int = 50  # bootstrap resamples of every fit (two-stage intervals)
+    bootstrap: str = "linearised"  # resampled weights: linearised, or refit (a fit each)
     statistic: str = "median"  # of the two-stage interval that decides
 
     def __post_init__(self) -> None:
@@ -91,6 +102,10 @@ class CalibrationConfig:
         if self.resamples < 2:
             raise ConfigError(f"resamples must be >= 2, got {self.resamples}")
         check_method(self.estimator, "estimator")
+        if self.bootstrap not in BOOTSTRAPS:
+            raise ConfigError(f"bootstrap={self.bootstrap!r}; expected one of {BOOTSTRAPS}")
+        if self.bootstrap == "refit" and self.estimator != DEMONSTRATION:
+            raise ConfigError("bootstrap=refit needs estimator=demonstration")
 
     def study_dir(self) -> Path:
         return Path(self.out_dir) if self.out_dir else Path(self.run_dir) / "calibration"
@@ -114,6 +129,7 @@ def configuration_name(options: dict[str, Any]) -> str:
     return (
         f"{o['estimator']}_{o['z']}_zf-{short(o['z_features'])}_zs-{short(o['z_shrink'])}_"
         f"{o['placebo']}_cp{short(o['c_p'])}_cf{short(o['c_f'])}_pz{short(o['theta_pz'])}"
+        + ("" if o.get("bootstrap", "linearised") == "linearised" else f"_{o['bootstrap']}")
     )
 
 
@@ -155,6 +171,7 @@ def run_replicate(options: CalibrationConfig) -> dict[str, Any]:
         feature_overrides=feature_overrides,
         placebo=options.placebo,
         estimator=options.estimator,
+        bootstrap=options.bootstrap,
     )
     seconds = time.perf_counter() - tick
     decide = {

@@ -62,7 +62,12 @@ from unpred.experiments.two_stage import mee_under_weights
 from unpred.irl import combine
 from unpred.irl.estimator import DEMONSTRATION, check_method, fit_reward
 from unpred.irl.sampling import sample_laplace_demonstrations
-from unpred.irl.uncertainty import linearised_bootstrap, linearised_bootstrap_scores
+from unpred.irl.uncertainty import (
+    bootstrap_theta,
+    linearised_bootstrap,
+    linearised_bootstrap_scores,
+    used_demonstrations,
+)
 from unpred.pipeline.run import load_run_config, run_stages
 from unpred.pipeline.stages import feature_config, fit_normaliser, irl_section
 from unpred.planning.planner import PlannerConfig, plan
@@ -102,6 +107,7 @@ class WellSpecifiedConfig:
     z_features: str | None = None  # replaces features.z_features (null: the run's)
     placebo: str = SHUFFLED  # the placebo z: shuffled or stratified
     estimator: str = DEMONSTRATION  # the likelihood of every fit: demonstration or optimum
+    bootstrap: str = "linearised"  # resampled weights: linearised or refit (a fit per resample)
     resamples: int = 100  # linearised-bootstrap resamples of every fit (two-stage intervals)
     seed: int = 0  # of the Laplace draws, the placebo's shuffle and the resamples
     out: str | None = None  # also write the report to this file
@@ -175,8 +181,21 @@ def _fit(train: ScenarioBatch, features, config, normaliser, irl_config, estimat
     return result, G, Hs
 
 
-def _bootstrap(result, G: torch.Tensor, Hs: torch.Tensor, resamples: int, seed: int):
-    """The linearised bootstrap of a fit: from its own scores for a fit at the optimum."""
+BOOTSTRAPS = ("linearised", "refit")
+
+
+def _bootstrap(result, G, Hs, resamples: int, seed: int, how: str, irl_config):
+    """The bootstrap of a fit's weights over its demonstrations: ``linearised`` (one scoring
+    step per resample; from its own scores for a fit at the optimum) or ``refit`` (a full fit
+    of the paper's likelihood per resample, so that a weight can leave its bound at 0)."""
+    if how == "refit":
+        if result.method != DEMONSTRATION:
+            raise DataError("bootstrap=refit needs estimator=demonstration")
+        G, Hs = used_demonstrations(G, Hs, result)
+        names = result.feature_names
+        return bootstrap_theta(
+            G, Hs, irl_config.paper(), names, result.theta, n_resamples=resamples, seed=seed
+        )
     if result.method == DEMONSTRATION:
         return linearised_bootstrap(G, Hs, result, n_resamples=resamples, seed=seed)
     return linearised_bootstrap_scores(result.scores, result, n_resamples=resamples, seed=seed)
@@ -193,6 +212,7 @@ def check(
     feature_overrides: dict[str, Any] | None = None,
     placebo: str = SHUFFLED,
     estimator: str = DEMONSTRATION,
+    bootstrap: str = "linearised",
 ) -> tuple[bool, str, dict[str, Any]]:
     """(passed, Markdown report, numbers) of the well-specified check on one training run,
     with z from the run's source ``z``, decided on the two-stage interval of ``statistic``.
@@ -202,9 +222,12 @@ def check(
     features unchanged (``Z_ONLY_FEATURE_KEYS``) keep theta* meaningful; with ``z_features:
     increment`` the planted weights are those of the increments. ``placebo`` is the z source
     of the placebo fit (``PLACEBO_SOURCES``). ``estimator``: the likelihood of all three fits
-    (``irl.method``: demonstration, the paper's, or optimum).
+    (``irl.method``: demonstration, the paper's, or optimum). ``bootstrap``: how the weights
+    of the two-stage intervals are resampled (``BOOTSTRAPS``).
     """
     check_method(estimator, "estimator")
+    if bootstrap not in BOOTSTRAPS:
+        raise DataError(f"bootstrap {bootstrap!r}; expected one of {BOOTSTRAPS}")
 
     if statistic not in STATISTICS:
         raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
@@ -265,7 +288,7 @@ def check(
         fits[name] = result
         out = plan(sets["test"], reward, planner)
         mee[name] = mean_euclidean_error(out.states, sets["test"].ego_states)
-        boot = _bootstrap(result, G, Hs, resamples, seed)
+        boot = _bootstrap(result, G, Hs, resamples, seed, bootstrap, irl_config)
         del G, Hs
         thetas = torch.as_tensor(boot.theta_array(), dtype=torch.float64)
         boots[name] = mee_under_weights(sets["test"], reward, thetas, planner)
@@ -292,6 +315,7 @@ def check(
         "z_features": config.z_features,
         "placebo": placebo,
         "estimator": estimator,
+        "bootstrap": bootstrap,
         "statistic": statistic,
         "theta_star": theta_star.tolist(),
         "theta": {name: list(fit.theta) for name, fit in fits.items()},
@@ -312,7 +336,7 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
         f"### Well-specified known-answer check (z: {z}, c_p = {numbers['c_p']:.3g}, "
         f"c_f = {numbers['c_f']:.3g}, z_shrink {numbers['z_shrink']}, z_features "
         f"{numbers['z_features']}, placebo {numbers['placebo']}, estimator "
-        f"{numbers['estimator']}; drawn test lane changes)",
+        f"{numbers['estimator']}, {numbers['bootstrap']} bootstrap; drawn test lane changes)",
         "",
         f"- theta* ({', '.join(FEATURE_NAMES)}): {weights(numbers['theta_star'])}",
     ]
@@ -377,6 +401,7 @@ def well_specified_check(options: WellSpecifiedConfig) -> int:
             feature_overrides=feature_overrides,
             placebo=options.placebo,
             estimator=options.estimator,
+            bootstrap=options.bootstrap,
         )
         return passed, text
 
