@@ -56,11 +56,12 @@ def test_report_counts_each_configuration_and_condition(tmp_path):
     assert ours["meets_targets"] and ours["options"] == OPTIONS
     theirs = rows[configuration_name(other)]
     assert theirs["power"] == 0.5 and theirs["false_positive_rate"] is None
-    assert not theirs["meets_targets"]
+    assert not theirs["meets_targets"] and not theirs["enough_replicates"]
     report = tmp_path / "report"
     assert json.loads((report / "calibration.json").read_text())[0]["n_planted"] in (20, 2)
     table = (report / "calibration.md").read_text()
     assert "0.85 [0.62, 0.97]" in table and "0.05 [0.00, 0.25]" in table and "commit" in table
+    assert "| met |" in table and "too few replicates" in table
     assert (report / "calibration.png").read_bytes()[:4] == b"\x89PNG"
 
 

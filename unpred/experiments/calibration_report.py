@@ -9,7 +9,8 @@ Reads every replicate of ``<out_dir>/replicates/<configuration>/`` (written by
   share of planted replicates in which the effect was found) and ``false_positive_rate`` (the
   share of absent-effect (null) replicates in which it was), their exact (Clopper-Pearson)
   95 % intervals ``power_ci`` and ``false_positive_rate_ci``, ``n_planted``, ``n_null``, the
-  mean seconds of a replicate and ``meets_targets`` (power >= 0.8 and false-positive rate <= 0.1);
+  mean seconds of a replicate, ``enough_replicates`` (at least 10 per condition) and
+  ``meets_targets`` (enough replicates, power >= 0.8 and false-positive rate <= 0.1);
 - ``calibration.md``: the same as a table, with the command, commit and date that made it;
 - ``calibration.png``: both rates with their intervals per configuration.
 A rate with no replicate is null. Exit status 0, or 2 when there is no replicate to read.
@@ -42,6 +43,7 @@ log = logging.getLogger(__name__)
 
 CONFIG_NAME = "calibration_report"
 POWER_TARGET, FALSE_POSITIVE_TARGET = 0.8, 0.1
+MIN_REPLICATES = 10  # per condition, before a configuration is judged against the targets
 CONFIDENCE = 0.95
 
 
@@ -102,9 +104,9 @@ def summarise(records: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
                 "n_planted": len(planted),
                 "n_null": len(null),
                 "mean_seconds": sum(seconds) / len(seconds) if seconds else None,
+                "enough_replicates": min(len(planted), len(null)) >= MIN_REPLICATES,
                 "meets_targets": bool(
-                    power is not None
-                    and fpr is not None
+                    min(len(planted), len(null)) >= MIN_REPLICATES
                     and power >= POWER_TARGET
                     and fpr <= FALSE_POSITIVE_TARGET
                 ),
@@ -117,6 +119,12 @@ def _share(value: float | None, ci: list[float | None]) -> str:
     if value is None:
         return "-"
     return f"{value:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]"
+
+
+def _verdict(row: dict[str, Any]) -> str:
+    if not row["enough_replicates"]:
+        return f"too few replicates (< {MIN_REPLICATES} per condition)"
+    return "met" if row["meets_targets"] else "not met"
 
 
 def markdown(rows: list[dict[str, Any]], provenance: dict[str, str]) -> str:
@@ -132,7 +140,7 @@ def markdown(rows: list[dict[str, Any]], provenance: dict[str, str]) -> str:
         lines.append(
             f"| {r['configuration']} | {r['n_planted']} | {_share(r['power'], r['power_ci'])} | "
             f"{r['n_null']} | {_share(r['false_positive_rate'], r['false_positive_rate_ci'])} | "
-            f"{seconds} | {'met' if r['meets_targets'] else 'not met'} |"
+            f"{seconds} | {_verdict(r)} |"
         )
     lines += [
         "",
