@@ -41,7 +41,13 @@ import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
-from unpred.experiments.well_specified import BOOTSTRAPS, PLACEBO_SOURCES, check
+from unpred.experiments.known_answer import effect_of_z
+from unpred.experiments.well_specified import (
+    BOOTSTRAPS,
+    PLACEBO_SOURCES,
+    check,
+    feature_overrides_of,
+)
 from unpred.irl.estimator import DEMONSTRATION, check_method
 from unpred.unpredictability.sources import SHUFFLED
 from unpred.utils.artefacts import atomic_write_text
@@ -153,11 +159,7 @@ def run_replicate(options: CalibrationConfig) -> dict[str, Any]:
     if path.is_file():
         log.info("replicate already done: %s", path)
         return json.loads(path.read_text())
-    feature_overrides = {
-        key: getattr(options, key)
-        for key in ("c_p", "c_f", "z_shrink", "z_features")
-        if getattr(options, key) is not None
-    }
+    feature_overrides = feature_overrides_of(options)
     planted = options.theta_pz if options.condition == "planted" else 0.0
     tick = time.perf_counter()
     _, _, numbers = check(
@@ -185,7 +187,7 @@ def run_replicate(options: CalibrationConfig) -> dict[str, Any]:
         "replicate": options.replicate,
         "statistic": options.statistic,
         "resamples": options.resamples,
-        "found": bool(decide["baseline"]["ci_low"] > 0 and decide["placebo"]["ci_low"] > 0),
+        "found": effect_of_z(decide["baseline"]["ci_low"], decide["placebo"]["ci_low"])[0],
         **{
             f"{key}_vs_{reference}": _finite(decide[reference][key])
             for reference in decide

@@ -380,14 +380,19 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
     return "\n".join(lines)
 
 
-def well_specified_check(options: WellSpecifiedConfig) -> int:
-    """Run the check the command line asks for; its exit status (0 passed, 1 failed, 2 bad
-    input: see :func:`unpred.experiments.known_answer.run_check`)."""
-    feature_overrides = {
+def feature_overrides_of(options: Any) -> dict[str, Any]:
+    """The feature overrides an options object sets: its c_p, c_f, z_shrink, z_features not None."""
+    return {
         key: getattr(options, key)
         for key in ("c_p", "c_f", "z_shrink", "z_features")
         if getattr(options, key) is not None
     }
+
+
+def well_specified_check(options: WellSpecifiedConfig) -> int:
+    """Run the check the command line asks for; its exit status (0 passed, 1 failed, 2 bad
+    input: see :func:`unpred.experiments.known_answer.run_check`)."""
+    feature_overrides = feature_overrides_of(options)
 
     def run() -> tuple[bool, str]:
         passed, text, _ = check(
