@@ -1,17 +1,17 @@
 """Benchmark: the two-stage interval's plans (a test set planned under many bootstrap weight
 vectors of two rewards) by today's planner, by the former one, and warm-started.
 
-    python benchmarks/bench_two_stage.py [--n 100] [--resamples 20] [--threads 1] [--json PATH]
-        [--skip-former] [--loop]
+    python benchmarks/bench_two_stage.py [--n 100] [--resamples 20] [--spread 0.2] [--threads 1]
+        [--json PATH] [--skip-former] [--loop]
 
 All variants run in this process on the same ``--n`` scenes (``bench_planner.realistic_scenes``)
 and the same weights: two rewards, the baseline (5 features) and the unpredictability-aware
 one (7 features, ``bench_planner.fitted_reward``'s normaliser and THETA), and ``--resamples``
-weight vectors of each, every weight scaled by an independent log-normal factor (sd 0.2 in
-the log), as a bootstrap of theta spreads them. Each variant stacks the scenes once per weight
-vector and plans them in one call with per-scenario weights (``plan(..., theta=...)``, what
-``unpred.experiments.two_stage`` does), and turns the MEEs of the two rewards' plans into the
-two-stage intervals of the mean and median MEE difference
+weight vectors of each, every weight scaled by an independent log-normal factor (sd
+``--spread``, 0.2, in the log), as a bootstrap of theta spreads them. Each variant stacks the
+scenes once per weight vector and plans them in one call with per-scenario weights
+(``plan(..., theta=...)``, what ``unpred.experiments.two_stage`` does), and turns the MEEs of
+the two rewards' plans into the two-stage intervals of the mean and median MEE difference
 (``unpred.evaluation.two_stage_intervals``):
 
 - ``former``: the planner as it was before preconditioning (``bench_planner.FORMER``), from
@@ -19,10 +19,15 @@ two-stage intervals of the mean and median MEE difference
 - ``cold``: the current planner (defaults) from the neutral start, what the two-stage
   bootstrap runs;
 - ``warm``: the current planner from the plans under the fitted weights (``plan(..., init=)``,
-  ``precondition_after`` = ``--warm-precondition-after``).
+  ``precondition_after`` = ``--warm-precondition-after``);
+- ``continued``: damped Newton from the plans under the fitted weights, the planner where it
+  falls short (``unpred.planning.continuation``, ``two_stage.plans: continued``);
+- ``linearised``: the plans under the fitted weights moved by their first-order change
+  du*/dtheta (theta_b - theta) (``two_stage.plans: linearised``): no optimisation.
 
 Prints and writes seconds per resample of each, ``two_stage_speedup`` (former / cold: the
-two-stage plans now against before), ``warm_start_speedup`` (cold / warm), and for each
+two-stage plans now against before), ``warm_start_speedup`` (cold / warm),
+``continued_speedup`` (cold / continued), ``linearised_speedup`` (cold / linearised), and for each
 pair how far the plans end apart (the largest gap; how many are more than 1 cm apart, i.e. in
 another local optimum) and how far the intervals' ends and points move. A warm start keeps a
 plan in the fitted plan's local optimum where the neutral start under the resampled weights
@@ -49,7 +54,9 @@ from bench_planner import FORMER, THETA, fitted_reward, realistic_scenes  # noqa
 from unpred.data.scenarios import ScenarioBatch  # noqa: E402
 from unpred.evaluation.metrics import mean_euclidean_error  # noqa: E402
 from unpred.evaluation.two_stage_intervals import two_stage_intervals  # noqa: E402
+from unpred.planning.continuation import continued_plans, linearised_plans  # noqa: E402
 from unpred.planning.planner import PlannerConfig, plan  # noqa: E402
+from unpred.reward.dynamics import rollout  # noqa: E402
 from unpred.reward.features import BASELINE_FEATURES  # noqa: E402
 from unpred.reward.linear import LinearReward  # noqa: E402
 
@@ -71,28 +78,50 @@ def plans_under_weights(
     thetas: torch.Tensor,
     config: PlannerConfig,
     init: torch.Tensor | None,
+    continued: bool = False,
 ):
     """One call: the scenes stacked once per weight vector of ``thetas`` (B, p); returns the
     PlanResult of B * N rows, weight vector major, and the stacked scenes."""
     stacked = ScenarioBatch.concat([scenes] * len(thetas))
     warm = None if init is None else init.repeat(len(thetas), 1, 1)
-    out = plan(stacked, reward, config, theta=thetas.repeat_interleave(len(scenes), 0), init=warm)
+    weights = thetas.repeat_interleave(len(scenes), 0)
+    if continued:
+        return continued_plans(stacked, reward, config, warm, theta=weights), stacked
+    out = plan(stacked, reward, config, theta=weights, init=warm)
     return out, stacked
 
 
-def run_variant(scenes, models, thetas, config, fitted=None, warm=False):
+def linearised_variant(scenes, models, thetas, fitted):
+    """What ``run_variant`` returns, for the linearised plans (timed: the sensitivities too)."""
+    resampled, states, seconds, converged = {}, {}, 0.0, []
+    for name, reward in models.items():
+        start = time.perf_counter()
+        actions, ok = linearised_plans(scenes, reward, fitted[name].actions, thetas[name])
+        b, n = actions.shape[:2]
+        x0 = scenes.ego_states[:, 0].repeat(b, 1)
+        rolled = torch.cat([x0[:, None], rollout(x0, actions.reshape(b * n, -1, 2))], dim=1)
+        seconds += time.perf_counter() - start
+        truth = scenes.ego_states.repeat(b, 1, 1)
+        resampled[name] = mean_euclidean_error(rolled, truth).view(b, n)
+        states[name] = rolled
+        converged.append(ok.repeat(b))
+    return fitted, resampled, states, seconds, torch.cat(converged)
+
+
+def run_variant(scenes, models, thetas, config, fitted=None, warm=False, continued=False):
     """Fitted and resampled plans of both models under ``config``; their MEEs and timing.
 
     ``fitted``: model -> PlanResult under the fitted weights, planned here if None; ``warm``:
-    start the resampled plans from the fitted ones. Only the resampled plans are timed (the
+    start the resampled plans from the fitted ones (``continued``: preconditioned by the
+    Hessian there, ``unpred.planning.continuation``). Only the resampled plans are timed (the
     fitted plans exist before the two-stage bootstrap runs).
     """
     fitted = dict(fitted or {m: plan(scenes, r, config) for m, r in models.items()})
     resampled, states, seconds, converged = {}, {}, 0.0, []
     for name, reward in models.items():
-        init = fitted[name].actions if warm else None
+        init = fitted[name].actions if warm or continued else None
         start = time.perf_counter()
-        out, stacked = plans_under_weights(scenes, reward, thetas[name], config, init)
+        out, stacked = plans_under_weights(scenes, reward, thetas[name], config, init, continued)
         seconds += time.perf_counter() - start
         mee = mean_euclidean_error(out.states, stacked.ego_states).view(len(thetas[name]), -1)
         resampled[name] = mee
@@ -122,6 +151,9 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=100)
     parser.add_argument("--resamples", type=int, default=20)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument(
+        "--spread", type=float, default=0.2, help="sd of the log of the weights' factors"
+    )
     parser.add_argument("--skip-former", action="store_true", help="leave out the former planner")
     parser.add_argument("--loop", action="store_true", help="also time one call per vector")
     parser.add_argument(
@@ -141,7 +173,8 @@ def main() -> None:
     thetas = {
         name: reward.theta[None]
         * torch.exp(
-            0.2 * torch.randn(args.resamples, len(reward.theta), generator=gen, dtype=torch.float64)
+            args.spread
+            * torch.randn(args.resamples, len(reward.theta), generator=gen, dtype=torch.float64)
         )
         for name, reward in models.items()
     }
@@ -155,16 +188,32 @@ def main() -> None:
     cold = run_variant(scenes, models, thetas, config)
     warm_config = replace(config, precondition_after=args.warm_precondition_after)
     warm = run_variant(scenes, models, thetas, warm_config, fitted=cold[0], warm=True)
-    per_resample = {"cold": cold[3] / args.resamples, "warm": warm[3] / args.resamples}
+    continued = run_variant(scenes, models, thetas, config, fitted=cold[0], continued=True)
+    linear = linearised_variant(scenes, models, thetas, cold[0])
+    per_resample = {
+        "cold": cold[3] / args.resamples,
+        "warm": warm[3] / args.resamples,
+        "continued": continued[3] / args.resamples,
+        "linearised": linear[3] / args.resamples,
+    }
 
-    gaps = torch.cat([(warm[2][m] - cold[2][m])[..., :2].norm(dim=-1).amax(dim=1) for m in models])
+    def plan_gaps(a, b) -> torch.Tensor:
+        return torch.cat([(a[2][m] - b[2][m])[..., :2].norm(dim=-1).amax(dim=1) for m in models])
+
+    gaps = plan_gaps(warm, cold)
+    continued_gaps = plan_gaps(continued, cold)
+    continued_warm_gaps = plan_gaps(continued, warm)
+    linear_gaps = plan_gaps(linear, continued)
     runs = {
         "cold": intervals(scenes, cold[0], cold[1]),
         "warm": intervals(scenes, warm[0], warm[1]),
+        "continued": intervals(scenes, continued[0], continued[1]),
+        "linearised": intervals(scenes, linear[0], linear[1]),
     }
     out = {
         "n": args.n,
         "resamples": args.resamples,
+        "spread": args.spread,
         "plans_per_variant": int(gaps.numel()),
         "threads": torch.get_num_threads(),
         "warm_precondition_after": args.warm_precondition_after,
@@ -175,8 +224,23 @@ def main() -> None:
         "warm_vs_cold_median_gap_m": float(gaps.median()),
         "warm_vs_cold_plans_apart_over_1cm": int((gaps > 0.01).sum()),
         "warm_vs_cold_interval_shift_m": interval_shift(runs["cold"], runs["warm"]),
+        "continued_s_per_resample": per_resample["continued"],
+        "continued_speedup": per_resample["cold"] / per_resample["continued"],
+        "continued_vs_cold_max_gap_m": float(continued_gaps.max()),
+        "continued_vs_cold_median_gap_m": float(continued_gaps.median()),
+        "continued_vs_cold_plans_apart_over_1cm": int((continued_gaps > 0.01).sum()),
+        "continued_vs_cold_interval_shift_m": interval_shift(runs["cold"], runs["continued"]),
+        "continued_vs_warm_max_gap_m": float(continued_warm_gaps.max()),
+        "linearised_s_per_resample": per_resample["linearised"],
+        "linearised_speedup": per_resample["cold"] / per_resample["linearised"],
+        "linearised_vs_continued_max_gap_m": float(linear_gaps.max()),
+        "linearised_vs_continued_median_gap_m": float(linear_gaps.median()),
+        "linearised_vs_continued_plans_apart_over_1cm": int((linear_gaps > 0.01).sum()),
+        "linearised_vs_cold_interval_shift_m": interval_shift(runs["cold"], runs["linearised"]),
+        "linearised_strict_maxima": float(linear[4].double().mean()),
         "cold_converged": float(cold[4].double().mean()),
         "warm_converged": float(warm[4].double().mean()),
+        "continued_converged": float(continued[4].double().mean()),
     }
     if not args.skip_former:
         former = run_variant(scenes, models, thetas, replace(config, **FORMER))
@@ -211,7 +275,7 @@ def main() -> None:
     for variant, result in runs.items():
         for statistic, stats in result.items():
             print(
-                f"{variant:6s} {statistic:6s} point {stats['point']:+.6f} m, 95 % CI "
+                f"{variant:10s} {statistic:6s} point {stats['point']:+.6f} m, 95 % CI "
                 f"[{stats['ci_low']:+.6f}, {stats['ci_high']:+.6f}]"
             )
     if args.json is not None:

@@ -15,6 +15,8 @@ import torch
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
 from unpred.reward.dynamics import rollout
+from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
+from unpred.reward.linear import LinearReward
 
 LANE = 3.7
 M = 4
@@ -123,3 +125,13 @@ def lane_change_batch(
         torch.full((n,), LANE, dtype=torch.float64),
         torch.full((n,), sum(speeds) / M, dtype=torch.float64),
     )
+
+
+def demonstrated_reward(scene: ScenarioBatch, theta) -> LinearReward:
+    """A reward of all seven features with weights ``theta``, its normaliser fitted on the
+    features of the scene's demonstrated actions (default FeatureConfig)."""
+    config = FeatureConfig()
+    states = rollout(scene.ego_states[:, 0], scene.ego_actions)
+    raw = compute_features(states, scene.ego_actions, scene, config)
+    weights = torch.tensor(theta, dtype=torch.float64)
+    return LinearReward(weights, FEATURE_NAMES, config, FeatureNormaliser.fit(raw))

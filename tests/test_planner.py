@@ -6,13 +6,12 @@ import numpy as np
 import pytest
 import scipy.optimize
 import torch
-from scenario_factory import lane_change_batch
+from scenario_factory import demonstrated_reward, lane_change_batch
 
 from unpred.planning.optimisers import Status, autograd_hessian
 from unpred.planning.planner import PlannerConfig, ScenarioObjective, plan, start_actions
 from unpred.reward.dynamics import rollout
-from unpred.reward.features import FEATURE_NAMES, FeatureConfig, FeatureNormaliser, compute_features
-from unpred.reward.linear import LinearReward
+from unpred.reward.features import FeatureNormaliser
 from unpred.utils.errors import ConfigError
 
 K = 30
@@ -29,11 +28,7 @@ def scene():
 
 @pytest.fixture(scope="module")
 def reward(scene):
-    config = FeatureConfig()
-    states = rollout(scene.ego_states[:, 0], scene.ego_actions)
-    raw = compute_features(states, scene.ego_actions, scene, config)
-    theta = torch.tensor(THETA, dtype=torch.float64)
-    return LinearReward(theta, FEATURE_NAMES, config, FeatureNormaliser.fit(raw))
+    return demonstrated_reward(scene, THETA)
 
 
 @pytest.fixture(scope="module")

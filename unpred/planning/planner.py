@@ -311,9 +311,10 @@ def _optimise(
     config: PlannerConfig,
     theta: Tensor | None,
     init: Tensor | None,
+    metric: Hessian | None = None,
 ) -> PlanResult:
     """Plan one chunk: all starts stacked into one batch of len(starts) * N rows, or the
-    given initial actions ``init`` (N, K, 2) as the only start."""
+    given initial actions ``init`` (N, K, 2) as the only start (``metric``: see ``plan``)."""
     n, k = scene.num_scenarios, scene.horizon
     starts = config.starts if init is None else (INIT_START,)
     if init is None:
@@ -324,10 +325,13 @@ def _optimise(
     rows = torch.arange(len(u0), device=u0.device)
     grad_scale = objective.grad_scale(rows, config.grad_test)
     if config.method == "lbfgs":
+        hessian = metric
+        if metric is None and config.preconditioner == "hessian":
+            hessian = _hessian(objective, config, rows)
         out = lbfgs_maximise(
             objective,
             u0,
-            _hessian(objective, config, rows) if config.preconditioner == "hessian" else None,
+            hessian,
             max_iter=config.max_iter,
             history=config.history,
             grad_tol=config.grad_tol,
@@ -337,6 +341,7 @@ def _optimise(
             grad_scale=grad_scale,
             precondition_after=config.precondition_after,
             precondition_every=config.precondition_every,
+            factored=metric is not None,
         )
         polished = _polish(objective, out, config, grad_scale)
     else:
@@ -410,6 +415,11 @@ def _hessian(objective: ScenarioObjective, config: PlannerConfig, rows: Tensor) 
     return autograd_hessian(lambda u, sub: objective(u, rows[sub]), row_indexed=True)
 
 
+def _offset(metric: Hessian, first: int) -> Hessian:
+    """``metric`` of a chunk starting at scenario ``first`` (its rows are the chunk's)."""
+    return lambda u, rows: metric(u, rows + first)
+
+
 def _best_start(out: OptimResult, n: int, n_starts: int) -> Tensor:
     """(N,) index of the start with the best reward, converged starts preferred."""
     value = out.value.view(n_starts, n)
@@ -426,6 +436,7 @@ def plan(
     config: PlannerConfig,
     theta: Tensor | None = None,
     init: Tensor | None = None,
+    metric: Hessian | None = None,
 ) -> PlanResult:
     """Maximise ``reward.total`` over the actions of every scenario of ``scene``.
 
@@ -434,7 +445,12 @@ def plan(
     ``init`` (N, K, 2), optional: initial actions, the only start in place of
     ``config.starts`` (``PlanResult.starts`` is then ("init",)), to warm-start from earlier
     plans, e.g. those under nearby weights; a plan that already passes the gradient test takes
-    0 iterations. Runs on the device of the scene's tensors, in float64. Returns a
+    0 iterations. ``metric`` (``metric(u (n, D), rows (n,)) -> (n, D, D)``, with ``init``
+    and method lbfgs only): the lower Cholesky factors L of the preconditioner of the
+    scenarios ``rows`` (L L^T = -H + lam I, the damped negative Hessian) in place of those of
+    the exact Hessian at the current point, e.g. factors computed once at the plans ``init``
+    came from (:mod:`unpred.planning.continuation`); the Newton polish keeps the exact Hessian.
+    Runs on the device of the scene's tensors, in float64. Returns a
     :class:`PlanResult` with N = ``len(scene)`` rows, in the scene's order.
     """
     scene = scene.to(dtype=torch.float64)
@@ -444,6 +460,8 @@ def plan(
         if tuple(init.shape) != expected:
             raise ConfigError(f"init has shape {tuple(init.shape)}, expected {expected}")
         init = init.detach().to(device=scene.ego_states.device, dtype=torch.float64)
+    if metric is not None and (init is None or config.method != "lbfgs"):
+        raise ConfigError("a planner metric needs init and planner.method lbfgs")
     size = config.chunk_size or max(n, 1)
     parts = [
         _optimise(
@@ -452,6 +470,7 @@ def plan(
             config,
             None if theta is None else theta[i : i + size],
             None if init is None else init[i : i + size],
+            None if metric is None else _offset(metric, i),
         )
         for i in range(0, max(n, 1), size)
     ]

@@ -39,6 +39,7 @@ import torch
 from torch import Tensor
 
 from unpred.irl.likelihood import LOG_2PI, cholesky_factor
+from unpred.planning.continuation import optimum_sensitivities
 
 __all__ = [
     "OptimumEval",
@@ -102,9 +103,8 @@ class Sensitivity:
 
 def sensitivities(theta: Tensor, G: Tensor, Hs: Tensor) -> Sensitivity:
     """The Cholesky factor of A and s_k = A^-1 G_k at u*, for G (N, p, D), Hs (N, p, D, D)."""
-    chol, ok = cholesky_factor(curvature_at_optimum(theta, Hs))
-    s = torch.cholesky_solve(G.mT, chol).mT  # (N, p, D)
-    return Sensitivity(chol=chol, ok=ok, s=s * ok[:, None, None].to(s))
+    chol, ok, s = optimum_sensitivities(theta, G, Hs)
+    return Sensitivity(chol=chol, ok=ok, s=s)
 
 
 @dataclass

@@ -82,9 +82,17 @@ class _Metric:
     docstring); ``factors`` caches its gather, since the running rows rarely change."""
 
     def __init__(
-        self, hessian: Hessian, row_indexed: bool, after: int, every: int, n: int, x: Tensor
+        self,
+        hessian: Hessian,
+        row_indexed: bool,
+        after: int,
+        every: int,
+        n: int,
+        x: Tensor,
+        factored: bool = False,
     ):
         self.hessian, self.row_indexed, self.after, self.every = hessian, row_indexed, after, every
+        self.factored = factored
         self.on = torch.zeros(n, dtype=torch.bool, device=x.device)
         self.at = torch.full((n,), -1, dtype=torch.long, device=x.device)  # -1: never computed
         self.chol: Tensor | None = None
@@ -100,7 +108,7 @@ class _Metric:
         h = self.hessian(x[new], new) if self.row_indexed else self.hessian(x)[new]
         if self.chol is None:
             self.chol = x.new_zeros(len(x), x.shape[1], x.shape[1])
-        self.chol[new] = damped_cholesky(h)
+        self.chol[new] = h if self.factored else damped_cholesky(h)
         self.on[new] = True
         self.at[new] = iterations[new]
         self._cached = None
@@ -136,6 +144,7 @@ def lbfgs_maximise(
     grad_scale: Tensor | None = None,
     precondition_after: int = 0,
     precondition_every: int = 0,
+    factored: bool = False,
 ) -> OptimResult:
     """Maximise each row of ``objective`` independently by L-BFGS.
 
@@ -145,7 +154,9 @@ def lbfgs_maximise(
     along steepest ascent, and if that fails too it stops with ``Status.LINE_SEARCH_FAILED``.
     ``hessian`` (``hessian(x (n, D)[, rows]) -> (n, D, D)``, the Hessian of f), optional:
     precondition each row by its exact Hessian after ``precondition_after`` iterations,
-    renewed every ``precondition_every`` (0: once); see the module docstring. See the package
+    renewed every ``precondition_every`` (0: once); see the module docstring. ``factored``:
+    ``hessian`` returns the metric's lower Cholesky factors L (L L^T = -H + lam I) directly,
+    e.g. factors computed once and shared by many rows. See the package
     docstring for ``row_indexed`` and for ``grad_scale`` (N,), the per-row scale of the
     stopping test (None: max(1, |f|)).
     """
@@ -177,7 +188,9 @@ def lbfgs_maximise(
     update_status(status, all_rows, f, g, grad_tol, iterations, max_iter, grad_scale)
     metric = None
     if hessian is not None:
-        metric = _Metric(hessian, row_indexed, precondition_after, precondition_every, n, x)
+        metric = _Metric(
+            hessian, row_indexed, precondition_after, precondition_every, n, x, factored
+        )
 
     # a failed search costs a loop pass without a step, so allow two retries per iteration
     for _ in range(3 * max_iter):
