@@ -26,12 +26,14 @@ OPTIONS = {
 }
 
 
-def write_replicates(folder, options, condition, found):
+def write_replicates(folder, options, condition, found, lows=None):
     for i, hit in enumerate(found):
         path = folder / "replicates" / configuration_name(options) / f"{condition}-{i:03d}.json"
         path.parent.mkdir(parents=True, exist_ok=True)
         record = {"options": options, "condition": condition, "replicate": i, "found": hit,
                   "statistic": "median", "resamples": 50, "seconds": 10.0}  # fmt: skip
+        if lows is not None:
+            record["ci_low_vs_baseline"], record["ci_low_vs_placebo"] = lows[i]
         path.write_text(json.dumps(record))
 
 
@@ -65,6 +67,26 @@ def test_report_counts_each_configuration_and_condition(tmp_path):
     assert (report / "calibration.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_configurations_differing_in_one_option_are_compared_on_shared_replicates(tmp_path):
+    # the cold records predate the plans option: they count as plans=cold
+    cold = dict(OPTIONS)
+    continued = {**OPTIONS, "plans": "continued"}
+    other = {**OPTIONS, "plans": "linearised", "estimator": "optimum"}  # differs in two
+    write_replicates(tmp_path, cold, "planted", [True, True], [(0.05, 0.004), (0.03, 0.001)])
+    write_replicates(tmp_path, cold, "absent", [False], [(0.02, -0.003)])
+    lows = [(0.051, 0.005), (0.03, -0.0005), (0.02, -0.002)]
+    write_replicates(tmp_path, continued, "planted", [True, False, True], lows)
+    write_replicates(tmp_path, continued, "absent", [False], [(0.021, -0.001)])
+    write_replicates(tmp_path, other, "planted", [True], [(0.0, 0.0)])
+    write_report(tmp_path)
+    (pair,) = json.loads((tmp_path / "report" / "agreement.json").read_text())
+    assert pair["differs_in"] == "plans" and pair["n_matched"] == 3
+    assert pair["verdicts_agree"] == 2
+    assert pair["max_shift_ci_low_vs_baseline"] == pytest.approx(0.001)
+    assert pair["max_shift_ci_low_vs_placebo"] == pytest.approx(0.002)
+    assert "differs in" in (tmp_path / "report" / "calibration.md").read_text()
+
+
 def test_no_replicates_or_a_bad_one_is_refused(tmp_path):
     with pytest.raises(DataError, match="no replicates"):
         read_replicates(tmp_path)
@@ -89,7 +111,12 @@ def test_replicate_paths_separate_configurations_and_conditions(tmp_path):
     with pytest.raises(ConfigError, match="estimator"):
         CalibrationConfig(run_dir=str(tmp_path), estimator="exact")
     refit = CalibrationConfig(run_dir=str(tmp_path), condition="absent", bootstrap="refit")
-    assert replicate_path(refit).parent.name.endswith("_refit")
+    assert replicate_path(refit).parent.name.endswith("_refit_continued")
     assert replicate_path(refit).parent != replicate_path(a).parent
+    # continued two-stage plans by default; cold ones (the former way) keep the former name
+    cold = CalibrationConfig(run_dir=str(tmp_path), condition="absent", plans="cold")
+    assert replicate_path(a).parent.name == replicate_path(cold).parent.name + "_continued"
+    with pytest.raises(ConfigError, match="plans"):
+        CalibrationConfig(run_dir=str(tmp_path), plans="warm")
     with pytest.raises(ConfigError, match="refit needs estimator=demonstration"):
         CalibrationConfig(run_dir=str(tmp_path), bootstrap="refit", estimator="optimum")

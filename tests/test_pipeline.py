@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 from app_helpers import SWEPT
 from hydra import compose, initialize_config_dir
@@ -139,6 +140,29 @@ def test_evaluate_writes_tables_figures_and_test_metrics(trained):
     assert zigzag["z_mean"]["woven"] != zigzag["z_mean"]["original"]
 
 
+def test_two_stage_plans_continued_from_the_fitted_plans_or_cold(trained):
+    # continued from the fitted plans (the default), the resampled plans reach the cold
+    # plans' optima (the few that switch branch aside) with the same fits and points
+    run_dir, _, _ = trained
+    resampled = run_dir / "plans" / "unpredictability-test-resampled.pt"
+    quick = ("zigzag.enabled=false", "figures.animate=false")
+    if not resampled.is_file():
+        evaluate_job(eval_config(run_dir, *quick))
+    continued = torch.load(resampled, weights_only=False)["tensors"]["mee"]
+    before = json.loads((run_dir / "metrics.json").read_text())
+    cache.STAGE_LOG.clear()
+    metrics = evaluate_job(eval_config(run_dir, "two_stage.plans=cold", *quick))
+    actions = {(stage, action) for stage, action, _, _ in cache.STAGE_LOG}
+    assert ("plans/unpredictability/test/resampled", "computed") in actions
+    assert stage_actions()["plans/unpredictability/test"] == "reused"
+    cold = torch.load(resampled, weights_only=False)["tensors"]["mee"]
+    assert continued.shape == cold.shape and not torch.equal(continued, cold)
+    assert (continued - cold).abs().median() < 1e-4
+    stem = "test/two_stage_median/baseline_vs_unpredictability"
+    assert metrics[f"{stem}/point"] == before[f"{stem}/point"]
+    assert metrics[f"{stem}/ci_low"] == pytest.approx(before[f"{stem}/ci_low"], abs=0.02)
+
+
 @pytest.mark.slow
 def test_evaluate_on_another_dataset_with_the_runs_rewards(trained):
     run_dir, data_dir, _ = trained
@@ -186,6 +210,11 @@ def test_well_specified_check_on_the_runs_own_predictor_z(trained):
     assert "refit bootstrap" in text and refit["bootstrap"] == "refit"
     assert refit["comparisons"]["baseline"]["two_stage"]["median"]["n_resamples"] == 2
     assert refit["theta"] == theta  # the same draws and fits; only the resampled weights differ
+    _, text, continued = check(run_dir, theta_pz=3.0, resamples=3, z="observed", plans="continued")
+    assert "continued two-stage plans" in text and continued["theta"] == theta
+    assert set(continued["seconds"]) == {"draws", "fits", "plans", "two_stage"}
+    with pytest.raises(DataError, match="plans 'warm'"):
+        check(run_dir, z="observed", resamples=2, plans="warm")
     with pytest.raises(DataError, match="no 'labels' z source"):
         check(run_dir, z="labels", resamples=2)
     with pytest.raises(DataError, match=r"\['t_p'\] change the baseline features"):
@@ -213,6 +242,7 @@ def test_calibration_replicates_as_a_joblib_multirun_resume_and_report(trained, 
     assert [p.name for p in records] == ["absent-000.json", "planted-000.json"]
     planted = json.loads(records[1].read_text())
     assert planted["theta_star"][5] == 3.0 and isinstance(planted["found"], bool)
+    assert set(planted["seconds_by_part"]) == {"draws", "fits", "plans", "two_stage"}
     assert json.loads(records[0].read_text())["theta_star"][5] == 0.0
     stamps = [p.stat().st_mtime_ns for p in records]
     again = run_module("unpred.experiments.calibration", *args)  # resumes: nothing to redo

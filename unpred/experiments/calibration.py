@@ -42,6 +42,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
 from unpred.experiments.known_answer import effect_of_z
+from unpred.experiments.two_stage import PLAN_STARTS
 from unpred.experiments.well_specified import (
     BOOTSTRAPS,
     PLACEBO_SOURCES,
@@ -72,6 +73,7 @@ OPTION_KEYS = (
     "c_f",
     "theta_pz",
     "bootstrap",
+    "plans",
 )
 """The options that make one configuration of the study (its replicates are pooled)."""
 
@@ -94,6 +96,7 @@ class CalibrationConfig:
     c_f: float | None = None  # replaces the run's c_f (null: the run's)
     resamples: int = 50  # bootstrap resamples of every fit (two-stage intervals)
     bootstrap: str = "linearised"  # resampled weights: linearised, or refit (a fit each)
+    plans: str = "continued"  # two-stage plans: continued (from the fitted), cold or linearised
     statistic: str = "median"  # of the two-stage interval that decides
 
     def __post_init__(self) -> None:
@@ -110,6 +113,8 @@ class CalibrationConfig:
         check_method(self.estimator, "estimator")
         if self.bootstrap not in BOOTSTRAPS:
             raise ConfigError(f"bootstrap={self.bootstrap!r}; expected one of {BOOTSTRAPS}")
+        if self.plans not in PLAN_STARTS:
+            raise ConfigError(f"plans={self.plans!r}; expected one of {PLAN_STARTS}")
         if self.bootstrap == "refit" and self.estimator != DEMONSTRATION:
             raise ConfigError("bootstrap=refit needs estimator=demonstration")
 
@@ -136,6 +141,7 @@ def configuration_name(options: dict[str, Any]) -> str:
         f"{o['estimator']}_{o['z']}_zf-{short(o['z_features'])}_zs-{short(o['z_shrink'])}_"
         f"{o['placebo']}_cp{short(o['c_p'])}_cf{short(o['c_f'])}_pz{short(o['theta_pz'])}"
         + ("" if o.get("bootstrap", "linearised") == "linearised" else f"_{o['bootstrap']}")
+        + ("" if o.get("plans", "cold") == "cold" else f"_{o['plans']}")
     )
 
 
@@ -174,6 +180,7 @@ def run_replicate(options: CalibrationConfig) -> dict[str, Any]:
         placebo=options.placebo,
         estimator=options.estimator,
         bootstrap=options.bootstrap,
+        plans=options.plans,
     )
     seconds = time.perf_counter() - tick
     decide = {
@@ -195,10 +202,12 @@ def run_replicate(options: CalibrationConfig) -> dict[str, Any]:
         },
         "theta_star": numbers["theta_star"],
         "theta": numbers["theta"],
+        "fit_status": numbers["fit_status"],
         "mee": numbers["mee"],
         "counts": numbers["counts"],
         "run_config": {k: numbers[k] for k in ("c_p", "c_f", "z_shrink", "z_features")},
         "seconds": seconds,
+        "seconds_by_part": numbers["seconds"],
     }
     atomic_write_text(path, json.dumps(record, indent=1) + "\n")
     log.info("replicate %s: found %s in %.0f s -> %s", path.stem, record["found"], seconds, path)

@@ -5,14 +5,19 @@
 Reads every replicate of ``<out_dir>/replicates/<configuration>/`` (written by
 :mod:`unpred.experiments.calibration`) and writes to ``report_dir`` (default
 ``<out_dir>/report``):
-- ``calibration.json``: a list, one object per configuration: its ``options``, ``power`` (the
+- ``calibration.json``: a list, one object per configuration: its ``options`` (and
+  ``features``, the z features' hyperparameters as the replicates ran them), ``power`` (the
   share of planted replicates in which the effect was found) and ``false_positive_rate`` (the
   share of absent-effect (null) replicates in which it was), their exact (Clopper-Pearson)
   95 % intervals ``power_ci`` and ``false_positive_rate_ci``, ``n_planted``, ``n_null``, the
   mean seconds of a replicate, ``enough_replicates`` (at least 10 per condition) and
   ``meets_targets`` (enough replicates, power >= 0.8 and false-positive rate <= 0.1);
 - ``calibration.md``: the same as a table, with the command, commit and date that made it;
-- ``calibration.png``: both rates with their intervals per configuration.
+- ``calibration.png``: both rates with their intervals per configuration;
+- ``agreement.json`` (and a second table of ``calibration.md``): for each pair of
+  configurations that differ in one option, how often their verdicts agree on the replicates
+  both ran, and how far the deciding lower ends move (:func:`agreement`): the evidence that a
+  cheaper option (``plans: continued``) gives the same error rates as the one it replaces.
 A rate with no replicate is null. Exit status 0, or 2 when there is no replicate to read.
 """
 
@@ -95,6 +100,7 @@ def summarise(records: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
             {
                 "configuration": name,
                 "options": reps[0]["options"],
+                "features": reps[0].get("run_config"),
                 "statistic": reps[0].get("statistic"),
                 "resamples": reps[0].get("resamples"),
                 "power": power,
@@ -113,6 +119,76 @@ def summarise(records: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
             }
         )
     return out
+
+
+def agreement(records: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Pairs of configurations whose options differ in one key only, compared on the
+    replicates both ran (same condition and number: the same draws and fits when the key only
+    changes the intervals, e.g. ``plans`` or ``bootstrap``): how often the verdicts agree and
+    how far the deciding intervals' lower ends move. One object per pair: the two
+    configurations, ``differs_in``, ``n_matched``, ``verdicts_agree``, and the largest
+    ``max_shift_ci_low_vs_baseline`` / ``_vs_placebo`` (m)."""
+    names = sorted(records)
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1 :]:
+            oa, ob = records[a][0]["options"], records[b][0]["options"]
+            keys = sorted(set(oa) | set(ob))
+            differs = [
+                k for k in keys if oa.get(k, _DEFAULTS.get(k)) != ob.get(k, _DEFAULTS.get(k))
+            ]
+            if len(differs) != 1:
+                continue
+            by_key = {(r["condition"], r["replicate"]): r for r in records[b]}
+            pairs = [
+                (r, by_key[(r["condition"], r["replicate"])])
+                for r in records[a]
+                if (r["condition"], r["replicate"]) in by_key
+            ]
+            if not pairs:
+                continue
+            row: dict[str, Any] = {
+                "configurations": [a, b],
+                "differs_in": differs[0],
+                "n_matched": len(pairs),
+                "verdicts_agree": sum(ra["found"] == rb["found"] for ra, rb in pairs),
+            }
+            for reference in ("baseline", "placebo"):
+                key = f"ci_low_vs_{reference}"
+                shifts = [
+                    abs(ra[key] - rb[key])
+                    for ra, rb in pairs
+                    if ra.get(key) is not None and rb.get(key) is not None
+                ]
+                row[f"max_shift_{key}"] = max(shifts) if shifts else None
+            out.append(row)
+    return out
+
+
+_DEFAULTS = {"plans": "cold", "bootstrap": "linearised"}
+"""Option values of records made before the option existed."""
+
+
+def agreement_markdown(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return ""
+    lines = [
+        "### Configurations that differ in one option, on the same replicates",
+        "",
+        "| configurations | differs in | matched | verdicts agree | max shift of the lower "
+        "end vs baseline / placebo (m) |",
+        "|:---|:---|---:|---:|---:|",
+    ]
+    for r in rows:
+        shifts = " / ".join(
+            "-" if r[k] is None else f"{r[k]:.4f}"
+            for k in ("max_shift_ci_low_vs_baseline", "max_shift_ci_low_vs_placebo")
+        )
+        lines.append(
+            f"| {r['configurations'][0]} vs {r['configurations'][1]} | {r['differs_in']} | "
+            f"{r['n_matched']} | {r['verdicts_agree']} | {shifts} |"
+        )
+    return "\n".join([*lines, ""])
 
 
 def _share(value: float | None, ci: list[float | None]) -> str:
@@ -203,9 +279,13 @@ def provenance_of(out_dir: Path) -> dict[str, str]:
 def write_report(out_dir: Path, report_dir: Path | None = None) -> list[dict[str, Any]]:
     """Read the replicates, write calibration.{json,md,png}; returns the JSON's list."""
     report_dir = report_dir or out_dir / "report"
-    rows = summarise(read_replicates(out_dir))
+    records = read_replicates(out_dir)
+    rows = summarise(records)
+    pairs = agreement(records)
     atomic_write_text(report_dir / "calibration.json", json.dumps(rows, indent=1) + "\n")
-    atomic_write_text(report_dir / "calibration.md", markdown(rows, provenance_of(out_dir)))
+    atomic_write_text(report_dir / "agreement.json", json.dumps(pairs, indent=1) + "\n")
+    text = markdown(rows, provenance_of(out_dir)) + agreement_markdown(pairs)
+    atomic_write_text(report_dir / "calibration.md", text)
     atomic_write_bytes(report_dir / "calibration.png", figure(rows))
     return rows
 
@@ -216,8 +296,9 @@ def main(cfg: DictConfig) -> None:
     options = build(CalibrationReportConfig, to_plain(cfg), CONFIG_NAME)
     out_dir = Path(options.out_dir)
     report_dir = Path(options.report_dir) if options.report_dir else None
-    rows = write_report(out_dir, report_dir)
-    print(markdown(rows, provenance_of(out_dir)))
+    write_report(out_dir, report_dir)
+    report = (report_dir or out_dir / "report") / "calibration.md"
+    print(report.read_text())
 
 
 if __name__ == "__main__":

@@ -7,9 +7,12 @@ the weights of the first ``resamples`` resamples of their bootstrap of theta
 the per-trajectory differences into an interval that covers the training sample's variability
 as well as the test sample's. The resampled MEEs of each model are cached in
 ``plans/{model}-{split}-resampled.pt`` (B, N), so a second comparison with the same model
-plans nothing again. Writes ``results/two_stage_{split}.{md,csv}`` and returns metrics
-``{split}/two_stage/{a}_vs_{b}/{point,ci_low,ci_high,share_positive,n_resamples}`` for the mean and
-``{split}/two_stage_median/...`` for the median (``two_stage.statistics``).
+plans nothing again. ``plans: continued`` (the default) starts every resampled plan from the
+model's plan under its fitted weights instead of the planner's neutral start (``cold``);
+``plans: linearised`` moves the fitted plan by its first-order change in theta
+(:mod:`unpred.planning.continuation`). Writes ``results/two_stage_{split}.{md,csv}`` and
+returns metrics ``{split}/two_stage/{a}_vs_{b}/{point,ci_low,ci_high,share_positive,n_resamples}``
+for the mean and ``{split}/two_stage_median/...`` for the median (``two_stage.statistics``).
 """
 
 from __future__ import annotations
@@ -26,11 +29,14 @@ from unpred.data.scenarios import ScenarioBatch
 from unpred.evaluation.metrics import mean_euclidean_error
 from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals, two_stage_verdict
 from unpred.pipeline.cache import record
+from unpred.pipeline.calibrated import calibration_note
 from unpred.pipeline.models import model_specs
 from unpred.pipeline.provenance import options_note
 from unpred.pipeline.run import Tabulated, tabulate
-from unpred.pipeline.stages import FittedReward, ScenarioSets, torch_device
+from unpred.pipeline.stages import FittedReward, Plans, ScenarioSets, torch_device
+from unpred.planning.continuation import continued_plans, fitted_factors, linearised_plans
 from unpred.planning.planner import PlannerConfig, plan
+from unpred.reward.dynamics import rollout
 from unpred.reward.linear import LinearReward
 from unpred.utils.artefacts import (
     atomic_write_text,
@@ -44,6 +50,10 @@ from unpred.utils.options import build
 
 log = logging.getLogger("unpred.pipeline")
 
+PLAN_STARTS = ("cold", "continued", "linearised")
+"""How the two-stage interval's plans are made: from the planner's neutral starts, continued
+from the fitted plan, or the fitted plan moved by its first-order change in theta."""
+
 
 @dataclass(frozen=True)
 class TwoStageConfig:
@@ -55,6 +65,13 @@ class TwoStageConfig:
     - comparisons: pairs (a, b) of reward models, MEE_a - MEE_b as in the paired tables
     - statistics: of the resampled differences (``STATISTICS``); the median resists the few
       plans that switch local optimum (the known-answer checks decide on it)
+    - plans: how each resampled plan is made (``PLAN_STARTS``): ``continued`` (default), from
+      the plan under the fitted weights, preconditioned by the reward's Hessian there (the
+      optimum on the fitted plan's branch of local optima; 7-16 times faster than cold, with
+      the same verdicts on the calibration replicates compared); ``cold``, from the planner's
+      neutral starts like every other plan (the former default); ``linearised``, the fitted plan moved by its
+      first-order change du*/dtheta (theta_b - theta), one Hessian per scenario in place of
+      B plans
     - confidence: of the intervals
     - batch_scenarios: scenarios planned per optimiser call (the memory bound)
     """
@@ -63,6 +80,7 @@ class TwoStageConfig:
     splits: list[str] = field(default_factory=lambda: ["test"])
     comparisons: list[list[str]] = field(default_factory=lambda: [["baseline", "unpredictability"]])
     statistics: list[str] = field(default_factory=lambda: ["mean", "median"])
+    plans: str = "continued"
     confidence: float = 0.95
     batch_scenarios: int = 4000
 
@@ -74,6 +92,8 @@ class TwoStageConfig:
             raise ConfigError(
                 f"two_stage.statistics: {unknown}; expected some of {sorted(STATISTICS)}"
             )
+        if self.plans not in PLAN_STARTS:
+            raise ConfigError(f"two_stage.plans must be one of {PLAN_STARTS}, got {self.plans!r}")
         pairs = [p for p in self.comparisons if len(p) != 2]
         if pairs:
             raise ConfigError(f"two_stage.comparisons: {pairs} are not pairs of model names")
@@ -114,8 +134,11 @@ def resampled_mee(
     resamples: list[int],
     run_dir: Path,
     batch_scenarios: int,
+    start: torch.Tensor | None = None,
+    plans: str = "cold",
 ) -> torch.Tensor:
-    """(len(resamples), N) MEE of the split's plans under the bootstrap weights ``resamples``."""
+    """(len(resamples), N) MEE of the split's plans under the bootstrap weights ``resamples``,
+    by ``plans`` (``mee_under_weights``) from ``start`` (N, K, 2), the fitted plans."""
     planner = build(PlannerConfig, cfg["planner"], "planner")
     boot = fitted.bootstrap
     fp = fingerprint(
@@ -123,6 +146,7 @@ def resampled_mee(
             "planner": asdict(planner),
             "split": split,
             "resamples": resamples,
+            "plans": plans,
             "bootstrap": {k: boot[k] for k in ("seed", "method", "n_resamples")},
         },
         parents=[scenes.fingerprint, fitted.fingerprint],
@@ -135,7 +159,7 @@ def resampled_mee(
     position = {r: i for i, r in enumerate(resample_indices(boot))}
     thetas = torch.tensor(boot["thetas"], dtype=torch.float64)[[position[r] for r in resamples]]
     batch = scenes[split].to(torch_device(cfg))
-    mee = mee_under_weights(batch, fitted.reward, thetas, planner, batch_scenarios)
+    mee = mee_under_weights(batch, fitted.reward, thetas, planner, batch_scenarios, start, plans)
     save_tensors(path, {"mee": mee}, {"model": fitted.name, "resamples": resamples}, fp)
     record(label, "computed", path)
     return mee
@@ -147,20 +171,43 @@ def mee_under_weights(
     thetas: torch.Tensor,
     planner: PlannerConfig,
     batch_scenarios: int = TwoStageConfig.batch_scenarios,
+    fitted: torch.Tensor | None = None,
+    plans: str = "cold",
 ) -> torch.Tensor:
     """(B, N) MEE of the plans of ``batch`` under each weight vector of ``thetas`` (B, p).
 
-    The scenes are stacked once per weight vector and planned together, at most
-    ``batch_scenarios`` scenarios per optimiser call; ``reward`` gives the features and the
-    normaliser. Returned on the CPU.
+    ``plans`` (``PLAN_STARTS``): ``cold``, the scenes stacked once per weight vector and
+    planned together from the neutral starts, at most ``batch_scenarios`` scenarios per
+    optimiser call; ``continued``, the same from ``fitted`` (N, K, 2), the plans under
+    ``reward.theta``, preconditioned by the reward's Hessian there
+    (:func:`unpred.planning.continuation.continued_plans`); ``linearised``, ``fitted`` moved
+    by its first-order change in theta
+    (:func:`unpred.planning.continuation.linearised_plans`), cold plans for the scenarios whose
+    fitted plan is not a strict maximum. ``reward`` gives the features and the normaliser.
+    Returned on the CPU.
     """
+    if plans not in PLAN_STARTS:
+        raise ConfigError(f"two_stage.plans must be one of {PLAN_STARTS}, got {plans!r}")
+    if plans != "cold" and fitted is None:
+        raise ConfigError(f"two_stage.plans: {plans} needs the plans under the fitted weights")
+    if plans == "linearised":
+        return _linearised_mee(batch, reward, thetas, planner, batch_scenarios, fitted)
     n = len(batch)
     per_call = max(1, batch_scenarios // max(n, 1))
     rows = []
-    for start in range(0, len(thetas), per_call):
-        chunk = thetas[start : start + per_call].to(batch.ego_states.device)
+    if plans == "continued":
+        # the metric at the fitted plans, factored once and shared by every weight vector
+        fitted = fitted.to(device=batch.ego_states.device, dtype=torch.float64)
+        factors = fitted_factors(batch.to(dtype=torch.float64), reward, fitted)
+    for first in range(0, len(thetas), per_call):
+        chunk = thetas[first : first + per_call].to(batch.ego_states.device)
         stacked = ScenarioBatch.concat([batch] * len(chunk))
-        out = plan(stacked, reward, planner, theta=chunk.repeat_interleave(n, dim=0))
+        weights = chunk.repeat_interleave(n, dim=0)
+        if plans == "cold":
+            out = plan(stacked, reward, planner, theta=weights)
+        else:
+            init = fitted.repeat(len(chunk), 1, 1)
+            out = continued_plans(stacked, reward, planner, init, weights, factors)
         rows.append(mean_euclidean_error(out.states, stacked.ego_states).view(len(chunk), n))
         n_bad = int((~out.converged).sum())
         if n_bad:
@@ -168,6 +215,31 @@ def mee_under_weights(
                 "%d of %d plans under resampled weights did not converge", n_bad, len(stacked)
             )
     return torch.cat(rows).cpu() if rows else torch.zeros(0, n, dtype=torch.float64)
+
+
+def _linearised_mee(
+    batch: ScenarioBatch,
+    reward: LinearReward,
+    thetas: torch.Tensor,
+    planner: PlannerConfig,
+    batch_scenarios: int,
+    fitted: torch.Tensor,
+) -> torch.Tensor:
+    """(B, N) MEE of the linearised plans (``mee_under_weights``, ``plans: linearised``)."""
+    n, b = len(batch), len(thetas)
+    actions, ok = linearised_plans(batch, reward, fitted, thetas)
+    x0 = batch.ego_states[:, 0].to(actions)
+    states = rollout(x0.repeat(b, 1), actions.reshape(b * n, *actions.shape[2:]))
+    states = torch.cat([x0.repeat(b, 1)[:, None], states], dim=1)
+    truth = batch.ego_states.to(states).repeat(b, 1, 1)
+    mee = mean_euclidean_error(states, truth).view(b, n)
+    if not ok.all():
+        cold = torch.nonzero(~ok).flatten()
+        log.info("%d of %d fitted plans are not strict maxima: planned cold", len(cold), n)
+        mee[:, cold] = mee_under_weights(
+            batch.select(cold), reward, thetas, planner, batch_scenarios
+        ).to(mee)
+    return mee.cpu()
 
 
 def metric_group(statistic: str) -> str:
@@ -183,14 +255,20 @@ def two_stage_report(
     split: str,
     mee: dict[str, torch.Tensor],
     run_dir: Path,
+    plans: Plans | None = None,
 ) -> tuple[dict[str, float], str]:
     """Two-stage intervals of the configured comparisons on ``split``; (metrics, text).
 
-    ``mee``: model -> (N,) MEE of its plans under the fitted weights (the point estimate).
+    ``mee``: model -> (N,) MEE of its plans under the fitted weights (the point estimate);
+    ``plans``: those plans, where ``two_stage.plans`` continued and linearised start.
     """
     options = build(TwoStageConfig, eval_cfg.get("two_stage"), "two_stage")
     if options.resamples == 0 or split not in options.splits:
         return {}, ""
+    if options.plans != "cold" and plans is None:
+        raise ConfigError(
+            f"two_stage.plans: {options.plans} needs the plans under the fitted weights"
+        )
     specs = model_specs(cfg)
     seed = int(cfg["seed"])
     rows, lines, metrics = [], [], {}
@@ -215,6 +293,8 @@ def two_stage_report(
                 shared,
                 run_dir,
                 options.batch_scenarios,
+                plans.actions[m] if options.plans != "cold" else None,
+                options.plans,
             )
             for m in (a, b)
         }
@@ -238,7 +318,7 @@ def two_stage_report(
         f"{split} lane changes under them and resamples those trajectories once: the interval "
         "covers the training sample's variability as well as the test sample's."
     )
-    note = options_note(cfg, model_specs(cfg))
+    note = options_note(cfg, model_specs(cfg)) + " " + calibration_note(cfg, eval_cfg)
     text = "\n".join([title, "", intro, "", *lines, "", note, ""])
     results = run_dir / "results"
     atomic_write_text(results / f"two_stage_{split}.md", text)
@@ -258,5 +338,7 @@ def tabulate_with_two_stage(
     """:func:`unpred.pipeline.run.tabulate` of one split with its two-stage intervals added to
     the metrics and the text (what evaluate.py reports for a run and for a transfer)."""
     tab = tabulate(cfg, eval_cfg, sources, rewards, split, out_dir, where)
-    metrics, text = two_stage_report(eval_cfg, cfg, sources, rewards, split, tab.mee, out_dir)
+    metrics, text = two_stage_report(
+        eval_cfg, cfg, sources, rewards, split, tab.mee, out_dir, tab.plans
+    )
     return Tabulated(tab.plans, tab.mee, {**tab.metrics, **metrics}, tab.text + text)

@@ -31,7 +31,7 @@ Laplace model and are left out (counted in the report).
 
     python -m unpred.experiments.well_specified run_dir=RUN_DIR [z=labels] [theta_pz=3.0] \\
         [theta_fz=0.0] [c_p=C] [c_f=C] [resamples=100] [statistic=median] [seed=0] \\
-        [out=report.md]
+        [plans=cold|continued|linearised] [out=report.md]
 
 ``c_p`` and ``c_f`` replace the run's feature hyperparameters of that name (only phi_pz and
 phi_fz read them, so theta*'s baseline weights keep their meaning). Exit status 0 when the
@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -58,7 +59,7 @@ from unpred.evaluation.metrics import mean_euclidean_error
 from unpred.evaluation.statistics import paired_statistics
 from unpred.evaluation.two_stage_intervals import STATISTICS, two_stage_intervals
 from unpred.experiments.known_answer import effect_of_z, position, run_check
-from unpred.experiments.two_stage import mee_under_weights
+from unpred.experiments.two_stage import PLAN_STARTS, mee_under_weights
 from unpred.irl import combine
 from unpred.irl.estimator import DEMONSTRATION, check_method, fit_reward
 from unpred.irl.sampling import sample_laplace_demonstrations
@@ -108,6 +109,7 @@ class WellSpecifiedConfig:
     placebo: str = SHUFFLED  # the placebo z: shuffled or stratified
     estimator: str = DEMONSTRATION  # the likelihood of every fit: demonstration or optimum
     bootstrap: str = "linearised"  # resampled weights: linearised or refit (a fit per resample)
+    plans: str = "continued"  # two-stage plans: continued (from the fitted), cold or linearised
     resamples: int = 100  # linearised-bootstrap resamples of every fit (two-stage intervals)
     seed: int = 0  # of the Laplace draws, the placebo's shuffle and the resamples
     out: str | None = None  # also write the report to this file
@@ -213,6 +215,7 @@ def check(
     placebo: str = SHUFFLED,
     estimator: str = DEMONSTRATION,
     bootstrap: str = "linearised",
+    plans: str = "continued",
 ) -> tuple[bool, str, dict[str, Any]]:
     """(passed, Markdown report, numbers) of the well-specified check on one training run,
     with z from the run's source ``z``, decided on the two-stage interval of ``statistic``.
@@ -223,11 +226,25 @@ def check(
     increment`` the planted weights are those of the increments. ``placebo`` is the z source
     of the placebo fit (``PLACEBO_SOURCES``). ``estimator``: the likelihood of all three fits
     (``irl.method``: demonstration, the paper's, or optimum). ``bootstrap``: how the weights
-    of the two-stage intervals are resampled (``BOOTSTRAPS``).
+    of the two-stage intervals are resampled (``BOOTSTRAPS``). ``plans``: how the
+    two-stage intervals' plans are made (``PLAN_STARTS``: ``cold`` from the planner's neutral
+    starts, ``continued`` from each model's plan under its fitted weights, ``linearised`` that
+    plan moved to first order). The numbers hold
+    ``seconds``, the time of each part (draws, fits, plans, two_stage).
     """
     check_method(estimator, "estimator")
     if bootstrap not in BOOTSTRAPS:
         raise DataError(f"bootstrap {bootstrap!r}; expected one of {BOOTSTRAPS}")
+    if plans not in PLAN_STARTS:
+        raise DataError(f"plans {plans!r}; expected one of {PLAN_STARTS}")
+    seconds = {"draws": 0.0, "fits": 0.0, "plans": 0.0, "two_stage": 0.0}
+    clock = time.perf_counter()
+
+    def lap(part: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        seconds[part] += now - clock
+        clock = now
 
     if statistic not in STATISTICS:
         raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
@@ -262,6 +279,7 @@ def check(
         drawn[split], counts[split] = laplace_demonstrations(
             scenes[split], star, planner, generator
         )
+    lap("draws")
     # theta*'s normaliser, not one refitted on the draws: the learned weights are then in
     # theta*'s units and can be compared with it.
     normaliser = star.normaliser
@@ -286,12 +304,17 @@ def check(
             raise DataError(f"IRL for {name} on the drawn demonstrations: {result.message}")
         reward = LinearReward(result.theta_tensor(), features, config, normaliser)
         fits[name] = result
-        out = plan(sets["test"], reward, planner)
-        mee[name] = mean_euclidean_error(out.states, sets["test"].ego_states)
         boot = _bootstrap(result, G, Hs, resamples, seed, bootstrap, irl_config)
         del G, Hs
+        lap("fits")
+        out = plan(sets["test"], reward, planner)
+        mee[name] = mean_euclidean_error(out.states, sets["test"].ego_states)
+        lap("plans")
         thetas = torch.as_tensor(boot.theta_array(), dtype=torch.float64)
-        boots[name] = mee_under_weights(sets["test"], reward, thetas, planner)
+        boots[name] = mee_under_weights(
+            sets["test"], reward, thetas, planner, fitted=out.actions, plans=plans
+        )
+        lap("two_stage")
     comparisons = {
         reference: {
             "paired": paired_statistics(mee[reference], mee[aware], seed=seed),
@@ -316,13 +339,16 @@ def check(
         "placebo": placebo,
         "estimator": estimator,
         "bootstrap": bootstrap,
+        "plans": plans,
         "statistic": statistic,
         "theta_star": theta_star.tolist(),
         "theta": {name: list(fit.theta) for name, fit in fits.items()},
+        "fit_status": {name: fit.status for name, fit in fits.items()},
         "mee": {name: float(values.mean()) for name, values in mee.items()},
         "aware": aware,
         "comparisons": comparisons,
         "counts": counts,
+        "seconds": seconds,
     }
     return passed, _report(numbers, effect, passed), numbers
 
@@ -336,7 +362,8 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
         f"### Well-specified known-answer check (z: {z}, c_p = {numbers['c_p']:.3g}, "
         f"c_f = {numbers['c_f']:.3g}, z_shrink {numbers['z_shrink']}, z_features "
         f"{numbers['z_features']}, placebo {numbers['placebo']}, estimator "
-        f"{numbers['estimator']}, {numbers['bootstrap']} bootstrap; drawn test lane changes)",
+        f"{numbers['estimator']}, {numbers['bootstrap']} bootstrap, {numbers['plans']} two-stage "
+        "plans; drawn test lane changes)",
         "",
         f"- theta* ({', '.join(FEATURE_NAMES)}): {weights(numbers['theta_star'])}",
     ]
@@ -407,6 +434,7 @@ def well_specified_check(options: WellSpecifiedConfig) -> int:
             placebo=options.placebo,
             estimator=options.estimator,
             bootstrap=options.bootstrap,
+            plans=options.plans,
         )
         return passed, text
 
