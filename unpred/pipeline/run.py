@@ -22,6 +22,7 @@ from torch.utils.tensorboard import SummaryWriter
 from unpred.data.prepare import PreparedData
 from unpred.evaluation.tables import format_console, results_table, write_table
 from unpred.pipeline import cache
+from unpred.pipeline.calibrated import calibration_note
 from unpred.pipeline.models import AWARE, BASELINE, controls, model_specs, scenes_sources
 from unpred.pipeline.provenance import configuration, estimator_metrics, options_note
 from unpred.pipeline.reports import write_paired
@@ -157,7 +158,7 @@ def tabulate(
     number = "I" if split == "train" else "II"
     title = f"Table {number}: MEE on the {split} lane changes{where} (m)"
     specs = model_specs(cfg)
-    note = options_note(cfg, specs)
+    note = options_note(cfg, specs) + " " + calibration_note(cfg, eval_cfg)
     paths = write_table(table, out_dir / "results" / f"table_{split}", title, note)
     atomic_write_text(
         out_dir / "results" / "configuration.json",
