@@ -69,9 +69,9 @@ class TwoStageConfig:
       the plan under the fitted weights, preconditioned by the reward's Hessian there (the
       optimum on the fitted plan's branch of local optima; 7-16 times faster than cold, with
       the same verdicts on the calibration replicates compared); ``cold``, from the planner's
-      neutral starts like every other plan (the former default); ``linearised``, the fitted plan moved by its
-      first-order change du*/dtheta (theta_b - theta), one Hessian per scenario in place of
-      B plans
+      neutral starts like every other plan (the former default); ``linearised``, the fitted
+      plan moved by its first-order change du*/dtheta (theta_b - theta), one Hessian per
+      scenario in place of B plans
     - confidence: of the intervals
     - batch_scenarios: scenarios planned per optimiser call (the memory bound)
     """
