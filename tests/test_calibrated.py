@@ -63,6 +63,23 @@ def test_other_options_are_not_calibrated_and_the_note_says_which_are(report, cf
     assert "c_p=300000" in note and "power 0.90" in note
 
 
+def test_a_configuration_with_too_few_replicates_is_not_called_calibrated(tmp_path):
+    folder = tmp_path / "replicates" / "few"
+    folder.mkdir(parents=True)
+    for condition in ("planted", "absent"):
+        record = {"options": OPTIONS, "condition": condition, "replicate": 1, "found": True,
+                  "statistic": "median", "resamples": 50, "run_config": RUN_FEATURES}  # fmt: skip
+        (folder / f"{condition}-001.json").write_text(json.dumps(record))
+    write_report(tmp_path)
+    report = tmp_path / "report" / "calibration.json"
+    note = calibration_note(config(), {"two_stage": {"plans": "continued"}}, report)
+    assert note.startswith("Effect test: these options are measured on too few replicates")
+    other = calibration_note(config(c_p=2e4), {"two_stage": {"plans": "continued"}}, report)
+    assert other.endswith(
+        "calibrated (docs/selfcheck/calibration, well-specified world): none yet."
+    )
+
+
 def test_without_a_report_nothing_is_claimed(tmp_path):
     note = calibration_note(config(), None, tmp_path / "missing.json")
     assert "not calibrated (no calibration report" in note

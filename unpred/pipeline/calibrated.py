@@ -6,7 +6,7 @@ found better than the baseline and the placebo when the effect is planted (power
 is absent (false-positive rate), in ``docs/selfcheck/calibration/report/calibration.json``.
 :func:`calibration_note` finds the calibrated configuration whose options are the run's and
 says its rates in one line under the tables, or says that the run's options are not
-calibrated and which are.
+calibrated (or measured on too few replicates, ``enough_replicates``) and which are.
 
 Matched: the likelihood (``irl.method``), the z features' hyperparameters as the replicates
 used them (``features.c_p``, ``c_f``, ``z_shrink``, ``z_features``), the z source of the
@@ -101,9 +101,18 @@ def calibration_note(
     for row in rows:
         theirs = calibrated_options(row)
         if all(_same(ours[k], theirs[k]) for k in ours):
-            return f"Effect test calibrated with these options ({where}): {_rates(row)}."
-    known = "; ".join(f"{_spell(calibrated_options(r))}: {_rates(r)}" for r in rows)
+            if row.get("enough_replicates", True):
+                return f"Effect test calibrated with these options ({where}): {_rates(row)}."
+            return (
+                f"Effect test: these options are measured on too few replicates to be "
+                f"calibrated ({where}): {_rates(row)}."
+            )
+    known = "; ".join(
+        f"{_spell(calibrated_options(r))}: {_rates(r)}"
+        for r in rows
+        if r.get("enough_replicates", True)
+    )
     return (
         f"Effect test: not calibrated with these options ({_spell(ours)}); calibrated "
-        f"({where}): {known}."
+        f"({where}): {known or 'none yet'}."
     )
