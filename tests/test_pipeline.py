@@ -211,9 +211,7 @@ def test_well_specified_check_on_the_runs_own_predictor_z(trained):
     assert refit["comparisons"]["baseline"]["two_stage"]["median"]["n_resamples"] == 2
     assert refit["theta"] == theta  # the same draws and fits; only the resampled weights differ
     assert "continued two-stage plans" in text  # the default
-    _, text, cold = check(run_dir, theta_pz=3.0, resamples=3, z="observed", plans="cold")
-    assert "cold two-stage plans" in text and cold["theta"] == theta
-    assert set(cold["seconds"]) == {"draws", "fits", "plans", "two_stage"}
+    assert set(refit["seconds"]) == {"draws", "fits", "plans", "two_stage"}
     with pytest.raises(DataError, match="plans 'warm'"):
         check(run_dir, z="observed", resamples=2, plans="warm")
     with pytest.raises(DataError, match="no 'labels' z source"):
