@@ -42,7 +42,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 
 from unpred.experiments.known_answer import effect_of_z
-from unpred.experiments.two_stage import PLAN_STARTS
+from unpred.experiments.two_stage import check_plans
 from unpred.experiments.well_specified import (
     BOOTSTRAPS,
     PLACEBO_SOURCES,
@@ -76,6 +76,9 @@ OPTION_KEYS = (
     "plans",
 )
 """The options that make one configuration of the study (its replicates are pooled)."""
+FORMER_OPTIONS = {"bootstrap": "linearised", "plans": "cold"}
+"""The value of each option added after the first replicates: what a record without it used,
+and the value a configuration's name leaves out (so the earlier names stay valid)."""
 
 
 @dataclass
@@ -113,8 +116,7 @@ class CalibrationConfig:
         check_method(self.estimator, "estimator")
         if self.bootstrap not in BOOTSTRAPS:
             raise ConfigError(f"bootstrap={self.bootstrap!r}; expected one of {BOOTSTRAPS}")
-        if self.plans not in PLAN_STARTS:
-            raise ConfigError(f"plans={self.plans!r}; expected one of {PLAN_STARTS}")
+        check_plans(self.plans, "plans")
         if self.bootstrap == "refit" and self.estimator != DEMONSTRATION:
             raise ConfigError("bootstrap=refit needs estimator=demonstration")
 
@@ -140,8 +142,9 @@ def configuration_name(options: dict[str, Any]) -> str:
     return (
         f"{o['estimator']}_{o['z']}_zf-{short(o['z_features'])}_zs-{short(o['z_shrink'])}_"
         f"{o['placebo']}_cp{short(o['c_p'])}_cf{short(o['c_f'])}_pz{short(o['theta_pz'])}"
-        + ("" if o.get("bootstrap", "linearised") == "linearised" else f"_{o['bootstrap']}")
-        + ("" if o.get("plans", "cold") == "cold" else f"_{o['plans']}")
+        + "".join(
+            f"_{o[key]}" for key, former in FORMER_OPTIONS.items() if o.get(key, former) != former
+        )
     )
 
 

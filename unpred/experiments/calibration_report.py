@@ -38,6 +38,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig
 from scipy.stats import binomtest
 
+from unpred.experiments.calibration import FORMER_OPTIONS
 from unpred.utils.artefacts import atomic_write_bytes, atomic_write_text
 from unpred.utils.cli import CONF_DIR, exits_cleanly, to_plain
 from unpred.utils.errors import DataError
@@ -135,7 +136,9 @@ def agreement(records: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
             oa, ob = records[a][0]["options"], records[b][0]["options"]
             keys = sorted(set(oa) | set(ob))
             differs = [
-                k for k in keys if oa.get(k, _DEFAULTS.get(k)) != ob.get(k, _DEFAULTS.get(k))
+                k
+                for k in keys
+                if oa.get(k, FORMER_OPTIONS.get(k)) != ob.get(k, FORMER_OPTIONS.get(k))
             ]
             if len(differs) != 1:
                 continue
@@ -163,10 +166,6 @@ def agreement(records: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
                 row[f"max_shift_{key}"] = max(shifts) if shifts else None
             out.append(row)
     return out
-
-
-_DEFAULTS = {"plans": "cold", "bootstrap": "linearised"}
-"""Option values of records made before the option existed."""
 
 
 def agreement_markdown(rows: list[dict[str, Any]]) -> str:

@@ -55,6 +55,13 @@ PLAN_STARTS = ("cold", "continued", "linearised")
 from the fitted plan, or the fitted plan moved by its first-order change in theta."""
 
 
+def check_plans(plans: str, where: str) -> str:
+    """``plans`` if it is one of ``PLAN_STARTS``; a ConfigError naming ``where`` otherwise."""
+    if plans not in PLAN_STARTS:
+        raise ConfigError(f"{where}={plans!r}; expected one of {PLAN_STARTS}")
+    return plans
+
+
 @dataclass(frozen=True)
 class TwoStageConfig:
     """The two-stage bootstrap of evaluate.py (``two_stage``).
@@ -92,8 +99,7 @@ class TwoStageConfig:
             raise ConfigError(
                 f"two_stage.statistics: {unknown}; expected some of {sorted(STATISTICS)}"
             )
-        if self.plans not in PLAN_STARTS:
-            raise ConfigError(f"two_stage.plans must be one of {PLAN_STARTS}, got {self.plans!r}")
+        check_plans(self.plans, "two_stage.plans")
         pairs = [p for p in self.comparisons if len(p) != 2]
         if pairs:
             raise ConfigError(f"two_stage.comparisons: {pairs} are not pairs of model names")
@@ -186,8 +192,7 @@ def mee_under_weights(
     fitted plan is not a strict maximum. ``reward`` gives the features and the normaliser.
     Returned on the CPU.
     """
-    if plans not in PLAN_STARTS:
-        raise ConfigError(f"two_stage.plans must be one of {PLAN_STARTS}, got {plans!r}")
+    check_plans(plans, "two_stage.plans")
     if plans != "cold" and fitted is None:
         raise ConfigError(f"two_stage.plans: {plans} needs the plans under the fitted weights")
     if plans == "linearised":
@@ -228,9 +233,9 @@ def _linearised_mee(
     """(B, N) MEE of the linearised plans (``mee_under_weights``, ``plans: linearised``)."""
     n, b = len(batch), len(thetas)
     actions, ok = linearised_plans(batch, reward, fitted, thetas)
-    x0 = batch.ego_states[:, 0].to(actions)
-    states = rollout(x0.repeat(b, 1), actions.reshape(b * n, *actions.shape[2:]))
-    states = torch.cat([x0.repeat(b, 1)[:, None], states], dim=1)
+    x0 = batch.ego_states[:, 0].to(actions).repeat(b, 1)
+    states = rollout(x0, actions.reshape(b * n, *actions.shape[2:]))
+    states = torch.cat([x0[:, None], states], dim=1)
     truth = batch.ego_states.to(states).repeat(b, 1, 1)
     mee = mean_euclidean_error(states, truth).view(b, n)
     if not ok.all():

@@ -29,6 +29,7 @@ of the weights, the same order as the linearised bootstrap that draws them
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import replace
 
 import torch
@@ -46,19 +47,32 @@ SENSITIVITY_CHUNK = 256
 """Scenarios per pass of the sensitivities (p (2K)^2 float64 each: 1.1 MB at K = 70, p = 7)."""
 
 
+def _derivatives_in_chunks(
+    scene: ScenarioBatch, reward: LinearReward, actions: Tensor
+) -> Iterator[tuple[Tensor, Tensor]]:
+    """(G, Hs) of ``reward``'s features at ``actions`` (N, K, 2), ``SENSITIVITY_CHUNK``
+    scenarios at a time (G (n, p, D), Hs (n, p, D, D))."""
+    for first in range(0, scene.num_scenarios, SENSITIVITY_CHUNK):
+        rows = slice(first, first + SENSITIVITY_CHUNK)
+        yield feature_derivatives(
+            scene.select(rows), actions[rows], reward.config, reward.normaliser, reward.features
+        )
+
+
+def _reward_hessian(theta: Tensor, Hs: Tensor) -> Tensor:
+    """H_R = sum_j theta_j H_j (n, D, D) from the features' Hessians Hs (n, p, D, D)."""
+    n, p, d, _ = Hs.shape
+    return (theta.to(Hs) @ Hs.reshape(n, p, d * d)).reshape(n, d, d)
+
+
 def fitted_factors(scene: ScenarioBatch, reward: LinearReward, actions: Tensor) -> Tensor:
     """(N, D, D) lower Cholesky factors of -H_R (damped to be positive definite,
     :func:`unpred.planning.optimisers.damped_cholesky`) of ``reward`` at ``actions`` (N, K, 2)."""
     actions = actions.to(device=scene.ego_states.device, dtype=torch.float64)
-    theta = reward.theta.to(actions)
-    parts = []
-    for first in range(0, scene.num_scenarios, SENSITIVITY_CHUNK):
-        rows = slice(first, first + SENSITIVITY_CHUNK)
-        _, Hs = feature_derivatives(
-            scene.select(rows), actions[rows], reward.config, reward.normaliser, reward.features
-        )
-        m, p, d, _ = Hs.shape
-        parts.append(damped_cholesky((theta @ Hs.reshape(m, p, d * d)).reshape(m, d, d)))
+    parts = [
+        damped_cholesky(_reward_hessian(reward.theta, Hs))
+        for _, Hs in _derivatives_in_chunks(scene, reward, actions)
+    ]
     return torch.cat(parts)
 
 
@@ -94,8 +108,8 @@ def optimum_sensitivities(theta: Tensor, G: Tensor, Hs: Tensor) -> tuple[Tensor,
     chol (N, D, D) the lower Cholesky factor of A = -sum_j theta_j H_j (I where A is not
     positive definite), ok (N,) A positive definite, s (N, p, D) du*/dtheta = A^-1 G_k (0 where
     not ok)."""
-    m, p, d = G.shape
-    A = -(theta.to(Hs) @ Hs.reshape(m, p, d * d)).reshape(m, d, d)
+    d = G.shape[-1]
+    A = -_reward_hessian(theta, Hs)
     chol, info = torch.linalg.cholesky_ex(A)
     ok = info == 0
     if not bool(ok.all()):
@@ -110,18 +124,14 @@ def plan_sensitivities(
     """(s, ok) at the plans ``actions`` (N, K, 2) of ``scene`` under ``reward``: s (N, p, D)
     du*/dtheta (module docstring), ok (N,) A positive definite there (a strict maximum; s = 0
     elsewhere)."""
-    n, k = scene.num_scenarios, scene.horizon
     parts, oks = [], []
-    for start in range(0, n, SENSITIVITY_CHUNK):
-        rows = slice(start, start + SENSITIVITY_CHUNK)
-        G, Hs = feature_derivatives(
-            scene.select(rows), actions[rows], reward.config, reward.normaliser, reward.features
-        )
+    for G, Hs in _derivatives_in_chunks(scene, reward, actions):
         _, ok, s = optimum_sensitivities(reward.theta, G, Hs)
         parts.append(s)
         oks.append(ok)
     if not parts:
-        return actions.new_zeros(0, len(reward.theta), 2 * k), torch.zeros(0, dtype=torch.bool)
+        d = 2 * scene.horizon
+        return actions.new_zeros(0, len(reward.theta), d), torch.zeros(0, dtype=torch.bool)
     return torch.cat(parts), torch.cat(oks)
 
 
