@@ -18,18 +18,24 @@ demonstrations (at most ``--n``, D = 2K = 140) are the training lane changes of:
 G, Hs of the first ``--features`` features (5: the baseline, 7: with phi_pz, phi_fz) come
 from ``unpred.reward.derivatives.feature_derivatives`` with a normaliser fitted on them.
 
+With 7 features it also times the fit as the main job runs it (``irl.warm_start=nested``):
+the 5-feature baseline first, then the 7-feature fit started from the baseline's weights with
+0 on phi_pz, phi_fz (:func:`unpred.irl.warm_start.nested_start`).
+
 Prints torch.get_num_threads(), os.cpu_count(), the wall and CPU seconds of each fit (the
 best of ``--repeat`` for Newton, one L-BFGS-B fit), their ratio, max |theta_newton -
 theta_lbfgsb| (absolute and relative to max |theta|), the log-likelihoods and both results'
-status, iterations and KKT residual. ``--json`` writes them; the Newton fit's wall time is
-``demonstration_fit_s`` (target <= 10 s for 7 features on ~550 demonstrations, one thread),
-the L-BFGS-B one's ``lbfgsb_fit_s``.
+status, iterations and KKT residual. ``--json`` writes them: ``demonstration_fit_s`` is the
+wall time of the 7-feature fit as the main job runs it (nested start; target <= 10 s on ~550
+demonstrations, one thread), ``demonstration_fit_cold_s`` the same fit from all ones,
+``baseline_fit_s`` the 5-feature fit it starts from, ``lbfgsb_fit_s`` L-BFGS-B from all ones.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import tempfile
@@ -49,10 +55,12 @@ from unpred.data.scenarios import ScenarioBatch
 from unpred.data.smoothing import smooth_tracks
 from unpred.data.synthetic import SyntheticConfig, generate_world
 from unpred.irl import IRLConfig, IRLResult, fit_irl
+from unpred.irl.warm_start import nested_start
 from unpred.pipeline.models import RewardConfig
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import (
+    BASELINE_FEATURES,
     FEATURE_NAMES,
     FeatureConfig,
     FeatureNormaliser,
@@ -130,6 +138,44 @@ def summary(result: IRLResult) -> dict:
     }
 
 
+def nested_fits(
+    G: torch.Tensor, Hs: torch.Tensor, names: list[str], repeat: int, cold: IRLResult
+) -> dict:
+    """The 7-feature fit as the main job runs it: the baseline (first 5 features) from all
+    ones, then all 7 from the baseline's weights (best of ``repeat`` for each)."""
+    base_names = [n for n in names if n in BASELINE_FEATURES]
+    base_columns = [names.index(n) for n in base_names]
+    Gb, Hb = G[:, base_columns].contiguous(), Hs[:, base_columns].contiguous()
+    base, base_s = None, math.inf
+    for _ in range(repeat):
+        base, wall, _ = timed_fit(Gb, Hb, "newton", base_names)
+        base_s = min(base_s, wall)
+    _, start = nested_start(names, {"baseline": (base_names, base.to_dict())})
+    warm, warm_s, warm_cpu = None, math.inf, math.inf
+    for _ in range(repeat):
+        tick, cpu = time.perf_counter(), time.process_time()
+        warm = fit_irl(G, Hs, IRLConfig(theta_init=start), names)
+        warm_s = min(warm_s, time.perf_counter() - tick)
+        warm_cpu = min(warm_cpu, time.process_time() - cpu)
+    diff = float(np.abs(np.array(warm.theta) - np.array(cold.theta)).max())
+    relative = diff / (float(np.abs(np.array(cold.theta)).max()) or 1.0)
+    print(
+        f"  baseline (5 features): {base_s:7.2f} s wall; {base.status}, {base.iterations} "
+        f"iterations\n"
+        f"  newton from the baseline (the main job's fit): {warm_s:7.2f} s wall, "
+        f"{warm_cpu:7.2f} s CPU; {warm.status}, {warm.iterations} iterations, "
+        f"{warm.outer_iterations} AL rounds, KKT {warm.kkt_residual_scaled:.2g}; "
+        f"max |theta - theta_cold| = {diff:.3g} ({relative:.2g} of max |theta|)"
+    )
+    return {
+        "demonstration_fit_s": warm_s,
+        "demonstration_fit_cpu_s": warm_cpu,
+        "baseline_fit_s": base_s,
+        "nested": summary(warm),
+        "nested_vs_cold_theta_relative": relative,
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--source", choices=("synthetic", "run", "factory"), default="synthetic")
@@ -173,14 +219,17 @@ def main() -> None:
         "threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "demonstration_fit_s": new_s,
+        "demonstration_fit_cold_s": new_s,
         "demonstration_fit_cpu_s": new_cpu,
         "newton": summary(new),
     }
     print(
-        f"  newton:  {new_s:7.2f} s wall, {new_cpu:7.2f} s CPU; {new.status}, "
+        f"  newton from all ones:  {new_s:7.2f} s wall, {new_cpu:7.2f} s CPU; {new.status}, "
         f"{new.iterations} iterations, {new.outer_iterations} AL rounds, "
         f"KKT {new.kkt_residual_scaled:.2g}, log-likelihood {new.log_likelihood:.10g}"
     )
+    if args.features == 7:
+        out.update(nested_fits(G, Hs, names, args.repeat, new))
     if not args.skip_reference:
         old, old_s, old_cpu = timed_fit(G, Hs, "lbfgsb", names)
         theta_new, theta_old = np.array(new.theta), np.array(old.theta)

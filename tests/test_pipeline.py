@@ -85,9 +85,10 @@ def test_train_writes_rewards_metrics_and_returns_the_objective(trained):
     metrics = json.loads((run_dir / "metrics.json").read_text())
     assert objective == pytest.approx(metrics["train/mee_wplus"])
     assert metrics["train/mee_w"] > 0 and metrics["train/trajectories"] > 0
-    for model, p in (("baseline", 5), ("unpredictability", 7)):
+    for model, p, start in (("baseline", 5, ""), ("unpredictability", 7, "baseline")):
         stored = json.loads((run_dir / "irl" / f"{model}.json").read_text())
         assert len(stored["reward"]["theta"]) == p and min(stored["reward"]["theta"]) >= 0
+        assert stored["result"]["started_from"] == start  # irl.warm_start=nested
     weights = (run_dir / "results" / "weights.md").read_text()
     assert "phi_pz" in weights and "Wald" in weights and "bootstrap" in weights.lower()
     boot = json.loads((run_dir / "irl" / "unpredictability-bootstrap.json").read_text())

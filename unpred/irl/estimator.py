@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import torch
@@ -26,6 +26,7 @@ from unpred.data.scenarios import ScenarioBatch
 from unpred.irl.optimum import OptimumConfig, OptimumResult, fit_optimum
 from unpred.irl.result import IRLConfig, IRLResult
 from unpred.irl.solver import fit_irl
+from unpred.irl.warm_start import check_warm_start
 from unpred.planning.planner import PlannerConfig
 from unpred.reward.features import FeatureConfig, FeatureNormaliser
 from unpred.utils.errors import ConfigError
@@ -46,14 +47,19 @@ class EstimatorConfig(IRLConfig):
     - method: "demonstration" (the paper's likelihood) or "optimum" (the Laplace model at the
       planner's optimum, started from the paper's estimate)
     - optimum: :class:`OptimumConfig` (``irl.optimum.*``), read with method "optimum"
+    - warm_start: "nested" (a model starts from the fitted weights of the largest model
+      nested in it, :mod:`unpred.irl.warm_start`) or "none" (from ``theta_init``); the
+      likelihood's maximiser is unique, so this changes the iterations, not the result
     """
 
     method: str = DEMONSTRATION
     optimum: OptimumConfig = field(default_factory=OptimumConfig)
+    warm_start: str = "nested"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         check_method(self.method, "irl.method")
+        check_warm_start(self.warm_start)
 
     def paper(self) -> IRLConfig:
         """The settings of the paper's fit alone."""
@@ -86,6 +92,7 @@ def fit_reward(
     method: str,
     planner: PlannerConfig,
     callback: Callable[[str, dict[str, Any]], None] | None = None,
+    start: tuple[str, list[float]] | None = None,
 ) -> IRLResult:
     """theta >= 0 of one reward by ``method``.
 
@@ -97,6 +104,8 @@ def fit_reward(
         config: the ``irl`` section; method: "demonstration" or "optimum".
         planner: the planner's settings (the optimum fit plans with them).
         callback: called as callback(method, history entry) at every solver iteration.
+        start: (model name, theta (p,)) where the paper's fit starts instead of
+            ``irl.theta_init`` (:func:`unpred.irl.warm_start.nested_start`).
 
     Returns:
         The paper's IRLResult, or an OptimumResult whose ``start_fit`` summarises the paper's
@@ -109,7 +118,12 @@ def fit_reward(
             return None
         return lambda entry: callback(name, entry)
 
-    paper = fit_irl(G, Hs, config.paper(), features, relay(DEMONSTRATION))
+    paper_config = config.paper()
+    if start is not None:
+        paper_config = replace(paper_config, theta_init=start[1])
+    paper = fit_irl(G, Hs, paper_config, features, relay(DEMONSTRATION))
+    if start is not None:
+        paper.started_from = start[0]
     if method == DEMONSTRATION or paper.status in NOT_A_START:
         return paper
     theta0 = torch.as_tensor(paper.theta, dtype=torch.float64).clamp_min(0.0)

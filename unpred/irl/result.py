@@ -116,7 +116,9 @@ class IRLResult:
     history: per solver iteration {"iteration", "outer", "log_likelihood", "theta",
     "theta_r"}.
     solver: the solver that ran (``IRLConfig.solver``); empty when the fit stopped before
-    any solve (unbounded in scale, no demonstrations). method: the likelihood fitted,
+    any solve (unbounded in scale, no demonstrations). started_from: the model whose fitted
+    weights were the start (``irl.warm_start``; "" when the fit started from
+    ``irl.theta_init``). method: the likelihood fitted,
     "demonstration" here (the paper's; :mod:`unpred.irl.estimator`).
     """
 
@@ -149,6 +151,7 @@ class IRLResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     solver: str = ""
     method: str = "demonstration"  # the likelihood (unpred.irl.estimator.METHODS)
+    started_from: str = ""  # the fitted model whose weights the fit started from, if any
 
     @property
     def converged(self) -> bool:

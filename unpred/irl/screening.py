@@ -15,6 +15,7 @@ Shapes as in :mod:`unpred.irl.likelihood`: G (N, p, D), Hs (N, p, D, D), theta (
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,23 +45,52 @@ def check_shapes(G: Tensor, Hs: Tensor, feature_names: Sequence[str]) -> None:
         raise DataError(f"G and Hs must be floating point, got {G.dtype} and {Hs.dtype}")
 
 
-def check_symmetric(Hs: Tensor, finite: Tensor, feature_names: Sequence[str]) -> None:
-    """Raise DataError naming the first demonstration and feature whose Hessian is not symmetric.
+@dataclass
+class HessianSummary:
+    """What screening needs of Hs, from one pass over it.
 
-    Only the demonstrations where ``finite`` (N,) is True are checked. Cholesky reads one
-    triangle and the gradient contracts the whole matrix, so an asymmetric input would make
-    value and gradient disagree; 1e-6 relative is far above rounding. One pass over Hs, a few
-    demonstrations at a time so that the temporaries stay in cache.
+    finite: (N,) True where G[n] and Hs[n] are finite; asymmetry: (N, p) max |H_j - H_j^T|;
+    size: (N, p) max |H_j| (both 0 where not finite).
     """
-    n = Hs.shape[0]
+
+    finite: Tensor
+    asymmetry: Tensor
+    size: Tensor
+
+    def feature_size(self, rows: Tensor | None = None) -> Tensor:
+        """(p,) max |H_j| over the finite demonstrations (of ``rows`` (M,) when given)."""
+        size = self.size if rows is None else self.size[rows]
+        return size.amax(0) if size.shape[0] else torch.zeros(size.shape[1:], dtype=size.dtype)
+
+
+def summarise_hessians(G: Tensor, Hs: Tensor) -> HessianSummary:
+    """:class:`HessianSummary` of G (N, p, D), Hs (N, p, D, D): one pass over Hs, a few
+    demonstrations at a time so that the temporaries stay in cache (Hs is the largest array
+    of a fit, and every pass over it costs about as much as a factorisation)."""
+    n, p = Hs.shape[:2]
     chunk = default_chunk(Hs.device, 8)
-    asym = torch.empty(Hs.shape[:2], dtype=Hs.dtype, device=Hs.device)  # (N, p)
+    asym = torch.empty(n, p, dtype=Hs.dtype, device=Hs.device)
     size = torch.empty_like(asym)
     for start in range(0, n, chunk):
         Hc = Hs[start : start + chunk]
-        asym[start : start + chunk] = (Hc - Hc.mT).abs().amax(dim=(-2, -1))
+        # amax propagates NaN and inf, so the sizes also tell which Hessians are finite.
         size[start : start + chunk] = Hc.abs().amax(dim=(-2, -1))
-    bad = finite[:, None] & (asym > 1e-6 * size)
+        asym[start : start + chunk] = (Hc - Hc.mT).abs().amax(dim=(-2, -1))
+    finite = torch.isfinite(G).all(dim=(1, 2)) & torch.isfinite(size).all(dim=1)
+    asym = torch.where(finite[:, None], asym, torch.zeros_like(asym))
+    size = torch.where(finite[:, None], size, torch.zeros_like(size))
+    return HessianSummary(finite, asym, size)
+
+
+def check_symmetric(summary: HessianSummary, rows: Tensor, feature_names: Sequence[str]) -> None:
+    """Raise DataError naming the first demonstration and feature whose Hessian is not symmetric.
+
+    Only the demonstrations where ``rows`` (N,) is True are checked. Cholesky reads one
+    triangle and the gradient contracts the whole matrix, so an asymmetric input would make
+    value and gradient disagree; 1e-6 relative is far above rounding.
+    """
+    asym, size = summary.asymmetry, summary.size
+    bad = rows[:, None] & (asym > 1e-6 * size)
     if bool(bad.any()):
         # the first demonstration, then its first feature, as a row-by-row reading finds them
         row, j = (int(v) for v in torch.nonzero(bad)[0])
@@ -73,13 +103,8 @@ def check_symmetric(Hs: Tensor, finite: Tensor, feature_names: Sequence[str]) ->
 
 
 def finite_demonstrations(G: Tensor, Hs: Tensor) -> Tensor:
-    """(N,) True where G[n] and Hs[n] are finite; Hs read a few demonstrations at a time."""
-    chunk = default_chunk(Hs.device, 8)
-    finite = torch.isfinite(G).all(dim=(1, 2))
-    for start in range(0, Hs.shape[0], chunk):
-        sl = slice(start, start + chunk)
-        finite[sl] &= torch.isfinite(Hs[sl]).flatten(1).all(dim=1)
-    return finite
+    """(N,) True where G[n] and Hs[n] are finite."""
+    return summarise_hessians(G, Hs).finite
 
 
 def _max_min_eigenvalue(B: Tensor) -> float:
@@ -113,26 +138,47 @@ def _max_min_eigenvalue(B: Tensor) -> float:
     return -float(res.fun)
 
 
-def _candidate_directions(Hs: Tensor) -> Tensor:
+def _candidate_directions(size: Tensor) -> Tensor:
     """Weights to try first when looking for a negative-definite H: (c, p).
 
-    In units where every feature's Hessian has the same size: all features together, each
-    alone and each pair (phi_v and phi_a together, say, are negative definite where neither
-    is alone).
+    ``size``: (p,) max |H_j| over the demonstrations concerned. In units where every
+    feature's Hessian has the same size: all features together, each alone and each pair
+    (phi_v and phi_a together, say, are negative definite where neither is alone).
     """
-    p = Hs.shape[1]
-    chunk = default_chunk(Hs.device, 8)
-    size = torch.stack(
-        [Hs[s : s + chunk].abs().amax(dim=(0, 2, 3)) for s in range(0, Hs.shape[0], chunk)]
-    ).amax(0)
+    p = size.shape[0]
     size = size.clamp_min(1e-300)
-    eye = torch.eye(p, dtype=Hs.dtype, device=Hs.device)
+    eye = torch.eye(p, dtype=size.dtype, device=size.device)
     pairs = [eye[i] + eye[j] for i in range(p) for j in range(i + 1, p)]
-    return torch.stack([torch.ones(p, dtype=Hs.dtype, device=Hs.device), *eye, *pairs]) / size
+    return torch.stack([torch.ones(p, dtype=size.dtype, device=size.device), *eye, *pairs]) / size
+
+
+def _some_candidate_works(G: Tensor, Hs: Tensor, idx: Tensor, candidates: Tensor) -> Tensor:
+    """(M,) True where some row w of ``candidates`` (c, p) makes -H of demonstration idx (M,)
+    positive definite. A few demonstrations at a time, each factorised only until one
+    candidate works, so that Hs is read once and never copied whole."""
+    chunk = default_chunk(Hs.device, 8)
+    works = torch.zeros(len(idx), dtype=torch.bool, device=idx.device)
+    for start in range(0, len(idx), chunk):
+        rows = torch.arange(start, min(start + chunk, len(idx)), device=idx.device)
+        Gc, Hc = G[idx[rows]], Hs[idx[rows]]
+        for w in candidates:
+            _, A = combine(w, Gc, Hc)
+            ok = cholesky_factor(A)[1]
+            works[rows[ok]] = True
+            rows, Gc, Hc = rows[~ok], Gc[~ok], Hc[~ok]
+            if not len(rows):
+                break
+    return works
 
 
 def screen_demonstrations(
-    G: Tensor, Hs: Tensor, theta_start: Tensor, tol: float = 1e-10
+    G: Tensor,
+    Hs: Tensor,
+    theta_start: Tensor,
+    tol: float = 1e-10,
+    *,
+    summary: HessianSummary | None = None,
+    ok_at_start: Tensor | None = None,
 ) -> tuple[Tensor, list[dict[str, Any]]]:
     """Which demonstrations can enter the fit.
 
@@ -142,26 +188,31 @@ def screen_demonstrations(
     at ``theta_start`` are examined: first with batched Cholesky factors at a few candidate
     weightings, then, for those still failing, by maximising the smallest eigenvalue.
 
+    ``summary``: :func:`summarise_hessians` of G, Hs when the caller has it; ``ok_at_start``:
+    (N,) where -H at ``theta_start`` is known positive definite (from a factorisation the
+    caller needs anyway; only its finite rows are trusted).
+
     Returns (keep (N,) bool, excluded [{"index", "reason"}]).
     """
-    finite = finite_demonstrations(G, Hs)
+    summary = summary or summarise_hessians(G, Hs)
+    finite = summary.finite
     excluded = [
         {"index": int(i), "reason": "non-finite gradient or Hessian"}
         for i in torch.nonzero(~finite).flatten()
     ]
     keep = finite.clone()
-    idx = torch.nonzero(finite).flatten()
-    if len(idx):
-        # Indexing copies Hs (N p D^2 values): only when some demonstration is left out.
-        whole = len(idx) == G.shape[0]
-        _, A = combine(theta_start, G if whole else G[idx], Hs if whole else Hs[idx])
-        idx = idx[~cholesky_factor(A)[1]]
-    if len(idx):
-        for w in _candidate_directions(Hs[idx]):
-            _, A = combine(w, G[idx], Hs[idx])
+    if ok_at_start is None:
+        idx = torch.nonzero(finite).flatten()
+        if len(idx):
+            # Indexing copies Hs (N p D^2 values): only when some demonstration is left out.
+            whole = len(idx) == G.shape[0]
+            _, A = combine(theta_start, G if whole else G[idx], Hs if whole else Hs[idx])
             idx = idx[~cholesky_factor(A)[1]]
-            if not len(idx):
-                break
+    else:
+        idx = torch.nonzero(finite & ~ok_at_start).flatten()
+    if len(idx):
+        candidates = _candidate_directions(summary.feature_size(idx))
+        idx = idx[~_some_candidate_works(G, Hs, idx, candidates)]
     for i in idx.tolist():
         if _max_min_eigenvalue(-Hs[i]) <= tol:
             keep[i] = False
@@ -170,18 +221,23 @@ def screen_demonstrations(
     return keep, excluded
 
 
-def null_direction(G: Tensor, Hs: Tensor, tol: float = 1e-12) -> np.ndarray | None:
+def null_direction(
+    G: Tensor, Hs: Tensor, tol: float = 1e-12, hess_size: Tensor | None = None
+) -> np.ndarray | None:
     """A direction theta >= 0 with G_n theta = 0 for every demonstration, if there is one.
 
     Searches the simplex for the minimum of theta^T M theta with M = sum_n G_n G_n^T (p, p),
     after scaling M to unit diagonal so that features of any size compare. A feature whose
     gradient is zero at every demonstration is such a direction by itself. A direction counts
     only if its Hessian is non-zero somewhere: otherwise the likelihood is flat along it, not
-    unbounded. Returns the direction (p,) with unit norm, or None.
+    unbounded. ``hess_size``: (p,) max |H_j| over the demonstrations when the caller has it
+    (:class:`HessianSummary`). Returns the direction (p,) with unit norm, or None.
     """
     M = torch.einsum("npd,nqd->pq", G, G).cpu().numpy()
     p = M.shape[0]
-    hess_size = Hs.abs().amax(dim=(0, 2, 3)).cpu().numpy()
+    if hess_size is None:
+        hess_size = Hs.abs().amax(dim=(0, 2, 3))
+    hess_size = hess_size.cpu().numpy()
     scale = np.sqrt(np.clip(np.diag(M), 0.0, None))
     candidates = []
     zero = scale <= tol * max(float(scale.max()), 1e-300)

@@ -68,6 +68,7 @@ from unpred.irl.screening import (
     check_symmetric,
     null_direction,
     screen_demonstrations,
+    summarise_hessians,
 )
 from unpred.utils.errors import ConfigError
 
@@ -107,10 +108,19 @@ def fit_irl(
     n_total, p, d = G.shape
     direction = _initial_direction(config, p)
 
-    keep, excluded = screen_demonstrations(G, Hs, as_theta(direction, G))
-    check_symmetric(Hs, keep, names)
+    summary = summarise_hessians(G, Hs)
+    # The Newton solver starts from the factors along the direction; they also tell the
+    # screening which demonstrations are negative definite there (one factorisation, not two).
+    along = None
+    if config.solver == "newton" and bool(summary.finite.all()):
+        along = laplace_point(direction, G, Hs)
+    keep, excluded = screen_demonstrations(
+        G, Hs, as_theta(direction, G), summary=summary,
+        ok_at_start=None if along is None else along.ok,
+    )  # fmt: skip
+    check_symmetric(summary, keep, names)
     if not bool(keep.all()):
-        G, Hs = G[keep], Hs[keep]
+        G, Hs, along = G[keep], Hs[keep], None
     base = dict(n_total=n_total, n_used=int(keep.sum()), excluded=excluded, feature_names=names)
     for e in excluded:
         log.info("demonstration %d excluded: %s", e["index"], e["reason"])
@@ -125,13 +135,13 @@ def fit_irl(
             **base,
         )
 
-    null = null_direction(G, Hs, config.null_tol)
+    null = null_direction(G, Hs, config.null_tol, hess_size=summary.feature_size(keep))
     if null is not None:
         return _unbounded(null, "g = 0 at every demonstration along this direction", base)
 
     if config.solver == "newton":
         # The best scale and the factors there from one factorisation along the direction.
-        along = laplace_point(direction, G, Hs)
+        along = along if along is not None else laplace_point(direction, G, Hs)
         scale = best_scale_at(along)
         theta0, start = direction * scale, along.scaled(scale)
         n_reg0 = int((~start.ok).sum())

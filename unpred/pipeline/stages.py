@@ -47,6 +47,7 @@ from unpred.irl.uncertainty import (
     linearised_bootstrap_scores,
     used_demonstrations,
 )
+from unpred.irl.warm_start import nested_start
 from unpred.pipeline.cache import read_json_artefact, record, write_json_artefact
 from unpred.pipeline.models import RewardConfig, model_specs
 from unpred.planning.planner import PlannerConfig, plan
@@ -292,7 +293,8 @@ def irl_stage(
     normalisers: dict[str, FeatureNormaliser] = {}
     estimator = irl_section(cfg)
     planner = build(PlannerConfig, cfg["planner"], "planner")
-    for name, spec in model_specs(cfg).items():
+    specs = model_specs(cfg)
+    for name, spec in specs.items():
         features, scenes = spec.features, sources[spec.scenes_source]
         train = scenes["train"]
         settings = fingerprint_settings(estimator, spec.estimator)
@@ -330,9 +332,13 @@ def irl_stage(
                 for feature, value in zip(features, entry["theta"], strict=True):
                     writer.add_scalar(f"{tag}/theta/{feature}", value, step)
 
+        start = None
+        if estimator.warm_start == "nested":
+            donors = {k: (specs[k].features, v.result) for k, v in fitted.items()}
+            start = nested_start(features, donors)
         result = fit_reward(
             G, Hs, demos, features, config, normaliser, estimator, spec.estimator, planner,
-            on_iteration,
+            on_iteration, start,
         )  # fmt: skip
         bar.close()
         log.info("IRL %s (%s): %s; theta = %s", name, result.method, result.message, result.theta)
