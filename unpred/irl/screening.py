@@ -102,11 +102,6 @@ def check_symmetric(summary: HessianSummary, rows: Tensor, feature_names: Sequen
         )
 
 
-def finite_demonstrations(G: Tensor, Hs: Tensor) -> Tensor:
-    """(N,) True where G[n] and Hs[n] are finite."""
-    return summarise_hessians(G, Hs).finite
-
-
 def _max_min_eigenvalue(B: Tensor) -> float:
     """max over the simplex of lambda_min(sum_j w_j B_j) for B (p, D, D), features normalised.
 
