@@ -458,6 +458,16 @@ def test_optuna_search_runs_a_trial_and_minimises_the_objective(trained, tmp_pat
         f"paths.data_dir={data_dir}",
         f"predictor.checkpoint={run_dir / 'predictor' / 'checkpoints' / 'best.ckpt'}",
         *PAPER_MODELS_ONLY,
+        # The sweeper's plumbing is under test, not the search space: the same keys in narrow
+        # intervals around the defaults. In the full space the seeded first trial lands where
+        # the baseline's cold fit creeps along a demonstration's positive-definite boundary
+        # (hundreds of Newton iterations, 7 of this test's 8 minutes; docs/method/irl.md).
+        "features.t_p=tag(log, interval(0.8, 1.25))",
+        "features.t_f=tag(log, interval(0.8, 1.25))",
+        "features.c=tag(log, interval(0.8, 1.25))",
+        "features.c_p=tag(log, interval(1.6e4, 2.5e4))",
+        "features.c_f=tag(log, interval(1.6e4, 2.5e4))",
+        "preprocess.smoothing_s=interval(0.4, 0.6)",
     )
     assert result.returncode == 0, result.stderr[-3000:]
     best = yaml.safe_load((sweep_dir / "optimization_results.yaml").read_text())
