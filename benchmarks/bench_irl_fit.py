@@ -118,12 +118,16 @@ def derivatives(
 
 
 def timed_fit(
-    G: torch.Tensor, Hs: torch.Tensor, solver: str, names: list[str]
+    G: torch.Tensor, Hs: torch.Tensor, config: IRLConfig, names: list[str], repeat: int = 1
 ) -> tuple[IRLResult, float, float]:
-    """(result, wall seconds, CPU seconds of this process) of one fit."""
-    wall, cpu = time.perf_counter(), time.process_time()
-    result = fit_irl(G, Hs, IRLConfig(solver=solver), names)
-    return result, time.perf_counter() - wall, time.process_time() - cpu
+    """(result, wall seconds, CPU seconds of this process) of a fit: the best of ``repeat``."""
+    best_wall, best_cpu = math.inf, math.inf
+    for _ in range(repeat):
+        wall, cpu = time.perf_counter(), time.process_time()
+        result = fit_irl(G, Hs, config, names)
+        best_wall = min(best_wall, time.perf_counter() - wall)
+        best_cpu = min(best_cpu, time.process_time() - cpu)
+    return result, best_wall, best_cpu
 
 
 def summary(result: IRLResult) -> dict:
@@ -146,17 +150,9 @@ def nested_fits(
     base_names = [n for n in names if n in BASELINE_FEATURES]
     base_columns = [names.index(n) for n in base_names]
     Gb, Hb = G[:, base_columns].contiguous(), Hs[:, base_columns].contiguous()
-    base, base_s = None, math.inf
-    for _ in range(repeat):
-        base, wall, _ = timed_fit(Gb, Hb, "newton", base_names)
-        base_s = min(base_s, wall)
+    base, base_s, _ = timed_fit(Gb, Hb, IRLConfig(), base_names, repeat)
     _, start = nested_start(names, {"baseline": (base_names, base.to_dict())})
-    warm, warm_s, warm_cpu = None, math.inf, math.inf
-    for _ in range(repeat):
-        tick, cpu = time.perf_counter(), time.process_time()
-        warm = fit_irl(G, Hs, IRLConfig(theta_init=start), names)
-        warm_s = min(warm_s, time.perf_counter() - tick)
-        warm_cpu = min(warm_cpu, time.process_time() - cpu)
+    warm, warm_s, warm_cpu = timed_fit(G, Hs, IRLConfig(theta_init=start), names, repeat)
     diff = float(np.abs(np.array(warm.theta) - np.array(cold.theta)).max())
     relative = diff / (float(np.abs(np.array(cold.theta)).max()) or 1.0)
     print(
@@ -207,10 +203,7 @@ def main() -> None:
         f"torch.get_num_threads()={torch.get_num_threads()}, os.cpu_count()={os.cpu_count()}"
     )
 
-    new, new_s, new_cpu = timed_fit(G, Hs, "newton", names)
-    for _ in range(args.repeat - 1):
-        _, wall, cpu = timed_fit(G, Hs, "newton", names)
-        new_s, new_cpu = min(new_s, wall), min(new_cpu, cpu)
+    new, new_s, new_cpu = timed_fit(G, Hs, IRLConfig(solver="newton"), names, args.repeat)
     out = {
         "source": args.source,
         "n": G.shape[0],
@@ -231,7 +224,7 @@ def main() -> None:
     if args.features == 7:
         out.update(nested_fits(G, Hs, names, args.repeat, new))
     if not args.skip_reference:
-        old, old_s, old_cpu = timed_fit(G, Hs, "lbfgsb", names)
+        old, old_s, old_cpu = timed_fit(G, Hs, IRLConfig(solver="lbfgsb"), names)
         theta_new, theta_old = np.array(new.theta), np.array(old.theta)
         diff = float(np.abs(theta_new - theta_old).max())
         relative = diff / (float(np.abs(theta_old).max()) or 1.0)

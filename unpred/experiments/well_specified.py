@@ -69,7 +69,6 @@ from unpred.irl.uncertainty import (
     linearised_bootstrap_scores,
     used_demonstrations,
 )
-from unpred.irl.warm_start import nested_start
 from unpred.pipeline.run import load_run_config, run_stages
 from unpred.pipeline.stages import feature_config, fit_normaliser, irl_section
 from unpred.planning.planner import PlannerConfig, plan
@@ -177,12 +176,14 @@ def laplace_demonstrations(
     return out, counts
 
 
-def _fit(train: ScenarioBatch, features, config, normaliser, irl_config, estimator, planner, start):
-    """(result, G, Hs) of one fit by ``estimator`` (``irl.method``) on ``train``, started
-    at ``start`` (:func:`unpred.irl.warm_start.nested_start`) when not None."""
+def _fit(
+    train: ScenarioBatch, features, config, normaliser, irl_config, estimator, planner, fitted
+):
+    """(result, G, Hs) of one fit by ``estimator`` (``irl.method``) on ``train``; ``fitted``:
+    the models fitted before it on the same demonstrations (``fit_reward``'s warm start)."""
     G, Hs = feature_derivatives(train, train.ego_actions, config, normaliser, features)
     result = fit_reward(
-        G, Hs, train, features, config, normaliser, irl_config, estimator, planner, None, start
+        G, Hs, train, features, config, normaliser, irl_config, estimator, planner, None, fitted
     )
     return result, G, Hs
 
@@ -300,16 +301,12 @@ def check(
         ("placebo", FEATURE_NAMES, placebo_scenes),
     )
     fits, mee, boots = {}, {}, {}
-    features_of: dict[str, tuple[str, ...]] = {}
+    features_of = {name: features for name, features, _ in models}
     for name, features, sets in models:
-        start = None
-        if irl_config.warm_start == "nested":
-            donors = {k: (features_of[k], fits[k].to_dict()) for k in fits}
-            start = nested_start(features, donors)
+        fitted = {k: (features_of[k], fit.to_dict()) for k, fit in fits.items()}
         result, G, Hs = _fit(
-            sets["train"], features, config, normaliser, irl_config, estimator, planner, start
+            sets["train"], features, config, normaliser, irl_config, estimator, planner, fitted
         )
-        features_of[name] = features
         if result.status in ("unbounded_in_scale", "no_demonstrations"):
             raise DataError(f"IRL for {name} on the drawn demonstrations: {result.message}")
         reward = LinearReward(result.theta_tensor(), features, config, normaliser)

@@ -15,7 +15,7 @@ and ``optimum`` (the keys of :class:`~unpred.irl.optimum.OptimumConfig`).
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
@@ -26,7 +26,7 @@ from unpred.data.scenarios import ScenarioBatch
 from unpred.irl.optimum import OptimumConfig, OptimumResult, fit_optimum
 from unpred.irl.result import IRLConfig, IRLResult
 from unpred.irl.solver import fit_irl
-from unpred.irl.warm_start import check_warm_start
+from unpred.irl.warm_start import check_warm_start, nested_start
 from unpred.planning.planner import PlannerConfig
 from unpred.reward.features import FeatureConfig, FeatureNormaliser
 from unpred.utils.errors import ConfigError
@@ -92,7 +92,7 @@ def fit_reward(
     method: str,
     planner: PlannerConfig,
     callback: Callable[[str, dict[str, Any]], None] | None = None,
-    start: tuple[str, list[float]] | None = None,
+    fitted: Mapping[str, tuple[Sequence[str], Mapping[str, Any]]] | None = None,
 ) -> IRLResult:
     """theta >= 0 of one reward by ``method``.
 
@@ -104,8 +104,10 @@ def fit_reward(
         config: the ``irl`` section; method: "demonstration" or "optimum".
         planner: the planner's settings (the optimum fit plans with them).
         callback: called as callback(method, history entry) at every solver iteration.
-        start: (model name, theta (p,)) where the paper's fit starts instead of
-            ``irl.theta_init`` (:func:`unpred.irl.warm_start.nested_start`).
+        fitted: name -> (features, result dict) of the models fitted so far on the same
+            demonstrations; with ``irl.warm_start = nested`` the paper's fit starts from the
+            largest one nested in this model (:func:`unpred.irl.warm_start.nested_start`)
+            instead of ``irl.theta_init``.
 
     Returns:
         The paper's IRLResult, or an OptimumResult whose ``start_fit`` summarises the paper's
@@ -119,6 +121,9 @@ def fit_reward(
         return lambda entry: callback(name, entry)
 
     paper_config = config.paper()
+    start = None
+    if config.warm_start == "nested" and fitted:
+        start = nested_start(features, fitted)
     if start is not None:
         paper_config = replace(paper_config, theta_init=start[1])
     paper = fit_irl(G, Hs, paper_config, features, relay(DEMONSTRATION))

@@ -48,6 +48,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from unpred.reward.derivatives import weighted_hessian
+
 LOG_2PI = math.log(2.0 * math.pi)
 
 ThetaLike = Tensor | np.ndarray | Sequence[float]
@@ -66,9 +68,7 @@ def combine(
     assert theta.shape == (p,), f"theta must be ({p},), got {tuple(theta.shape)}"
     assert Hs.shape == (n, p, d, d), f"Hs must be {(n, p, d, d)}, got {tuple(Hs.shape)}"
     g = torch.einsum("p,npd->nd", theta, G)
-    # (p,) x (N, p, D*D): one vector-matrix product per demonstration, reading Hs in order
-    # (the transposed product is several times slower on CPU).
-    A = ((-theta) @ Hs.reshape(n, p, d * d)).reshape(n, d, d)
+    A = weighted_hessian(-theta, Hs)
     A.diagonal(dim1=-2, dim2=-1).add_(theta_r)
     return g, A
 
@@ -191,8 +191,7 @@ def laplace_point(
     info = torch.empty(n, dtype=torch.int32, device=G.device)
     for start in range(0, n, chunk):
         sl = slice(start, start + chunk)
-        Hc = Hs[sl]
-        A = ((-theta) @ Hc.reshape(Hc.shape[0], p, d * d)).reshape(-1, d, d)
+        A = weighted_hessian(-theta, Hs[sl])
         A.diagonal(dim1=-2, dim2=-1).add_(theta_r)
         torch.linalg.cholesky_ex(A, out=(L[sl], info[sl]))
     ok = info == 0

@@ -60,7 +60,9 @@ class HessianSummary:
     def feature_size(self, rows: Tensor | None = None) -> Tensor:
         """(p,) max |H_j| over the finite demonstrations (of ``rows`` (M,) when given)."""
         size = self.size if rows is None else self.size[rows]
-        return size.amax(0) if size.shape[0] else torch.zeros(size.shape[1:], dtype=size.dtype)
+        if not size.shape[0]:
+            return torch.zeros(size.shape[1:], dtype=size.dtype, device=size.device)
+        return size.amax(0)
 
 
 def summarise_hessians(G: Tensor, Hs: Tensor) -> HessianSummary:

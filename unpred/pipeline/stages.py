@@ -47,7 +47,6 @@ from unpred.irl.uncertainty import (
     linearised_bootstrap_scores,
     used_demonstrations,
 )
-from unpred.irl.warm_start import nested_start
 from unpred.pipeline.cache import read_json_artefact, record, write_json_artefact
 from unpred.pipeline.models import RewardConfig, model_specs
 from unpred.planning.planner import PlannerConfig, plan
@@ -332,13 +331,9 @@ def irl_stage(
                 for feature, value in zip(features, entry["theta"], strict=True):
                     writer.add_scalar(f"{tag}/theta/{feature}", value, step)
 
-        start = None
-        if estimator.warm_start == "nested":
-            donors = {k: (specs[k].features, v.result) for k, v in fitted.items()}
-            start = nested_start(features, donors)
         result = fit_reward(
             G, Hs, demos, features, config, normaliser, estimator, spec.estimator, planner,
-            on_iteration, start,
+            on_iteration, {k: (specs[k].features, v.result) for k, v in fitted.items()},
         )  # fmt: skip
         bar.close()
         log.info("IRL %s (%s): %s; theta = %s", name, result.method, result.message, result.theta)

@@ -38,7 +38,7 @@ from torch import Tensor
 from unpred.data.scenarios import ScenarioBatch
 from unpred.planning.optimisers import Hessian, damped_cholesky
 from unpred.planning.planner import PlannerConfig, PlanResult, plan
-from unpred.reward.derivatives import feature_derivatives
+from unpred.reward.derivatives import feature_derivatives, weighted_hessian
 from unpred.reward.linear import LinearReward
 
 log = logging.getLogger(__name__)
@@ -59,18 +59,12 @@ def _derivatives_in_chunks(
         )
 
 
-def _reward_hessian(theta: Tensor, Hs: Tensor) -> Tensor:
-    """H_R = sum_j theta_j H_j (n, D, D) from the features' Hessians Hs (n, p, D, D)."""
-    n, p, d, _ = Hs.shape
-    return (theta.to(Hs) @ Hs.reshape(n, p, d * d)).reshape(n, d, d)
-
-
 def fitted_factors(scene: ScenarioBatch, reward: LinearReward, actions: Tensor) -> Tensor:
     """(N, D, D) lower Cholesky factors of -H_R (damped to be positive definite,
     :func:`unpred.planning.optimisers.damped_cholesky`) of ``reward`` at ``actions`` (N, K, 2)."""
     actions = actions.to(device=scene.ego_states.device, dtype=torch.float64)
     parts = [
-        damped_cholesky(_reward_hessian(reward.theta, Hs))
+        damped_cholesky(weighted_hessian(reward.theta, Hs))
         for _, Hs in _derivatives_in_chunks(scene, reward, actions)
     ]
     return torch.cat(parts)
@@ -109,7 +103,7 @@ def optimum_sensitivities(theta: Tensor, G: Tensor, Hs: Tensor) -> tuple[Tensor,
     positive definite), ok (N,) A positive definite, s (N, p, D) du*/dtheta = A^-1 G_k (0 where
     not ok)."""
     d = G.shape[-1]
-    A = -_reward_hessian(theta, Hs)
+    A = -weighted_hessian(theta, Hs)
     chol, info = torch.linalg.cholesky_ex(A)
     ok = info == 0
     if not bool(ok.all()):

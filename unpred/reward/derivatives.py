@@ -90,6 +90,16 @@ def feature_derivatives(
     return impl(scene, actions, config, normaliser, features, chunk_size=chunk_size, dt=dt)
 
 
+def weighted_hessian(theta: torch.Tensor, Hs: torch.Tensor) -> torch.Tensor:
+    """sum_j theta_j H_j (N, D, D) from the features' Hessians Hs (N, p, D, D), theta (p,).
+
+    One (p,) x (p, D*D) vector-matrix product per scenario, reading Hs in order (the
+    transposed product is several times slower on CPU).
+    """
+    n, p, d, _ = Hs.shape
+    return (theta.to(Hs) @ Hs.reshape(n, p, d * d)).reshape(n, d, d)
+
+
 def _prepare(
     scene: ScenarioBatch,
     actions: torch.Tensor,

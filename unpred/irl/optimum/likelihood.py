@@ -40,6 +40,7 @@ from torch import Tensor
 
 from unpred.irl.likelihood import LOG_2PI, cholesky_factor
 from unpred.planning.continuation import optimum_sensitivities
+from unpred.reward.derivatives import weighted_hessian
 
 __all__ = [
     "OptimumEval",
@@ -55,9 +56,9 @@ __all__ = [
 
 def curvature_at_optimum(theta: Tensor, Hs: Tensor) -> Tensor:
     """A = -sum_j theta_j H_j (N, D, D) from Hs (N, p, D, D) and theta (p,)."""
-    n, p, d, _ = Hs.shape
+    p = Hs.shape[1]
     assert theta.shape == (p,), f"theta must be ({p},), got {tuple(theta.shape)}"
-    return ((-theta.to(Hs)) @ Hs.reshape(n, p, d * d)).reshape(n, d, d)
+    return weighted_hessian(-theta, Hs)
 
 
 def gaussian_terms(chol: Tensor, residual: Tensor) -> tuple[Tensor, Tensor]:
