@@ -84,6 +84,8 @@ def test_bad_keys_and_values_are_bad_input_naming_the_key(tmp_path, capsys):
             ((run, "+eps_gap2=1"), "eps_gap2"),  # only c_p and c_f are offered
             ((run, "resamples=many"), "resamples=many"),
             ((run, "statistic=mode"), "'mode'"),
+            ((run, "grad_tol=0"), "grad_tol"),
+            ((run, "grad_test=loose"), "'loose'"),
             (("z=observed",), "run_dir"),  # left ???
         ),
     )

@@ -31,7 +31,8 @@ Laplace model and are left out (counted in the report).
 
     python -m unpred.experiments.well_specified run_dir=RUN_DIR [z=labels] [theta_pz=3.0] \\
         [theta_fz=0.0] [c_p=C] [c_f=C] [resamples=100] [statistic=median] [seed=0] \\
-        [plans=cold|continued|linearised] [out=report.md]
+        [plans=cold|continued|linearised] [grad_tol=TOL] [grad_test=weights|relative] \\
+        [out=report.md]
 
 ``c_p`` and ``c_f`` replace the run's feature hyperparameters of that name (only phi_pz and
 phi_fz read them, so theta*'s baseline weights keep their meaning). Exit status 0 when the
@@ -71,7 +72,7 @@ from unpred.irl.uncertainty import (
 )
 from unpred.pipeline.run import load_run_config, run_stages
 from unpred.pipeline.stages import feature_config, fit_normaliser, irl_section
-from unpred.planning.planner import PlannerConfig, plan
+from unpred.planning.planner import GRAD_TESTS, PlannerConfig, plan
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES, FeatureConfig
@@ -111,6 +112,8 @@ class WellSpecifiedConfig:
     bootstrap: str = "linearised"  # resampled weights: linearised or refit (a fit per resample)
     plans: str = "continued"  # two-stage plans: continued (from the fitted), cold or linearised
     resamples: int = 100  # linearised-bootstrap resamples of every fit (two-stage intervals)
+    grad_tol: float | None = None  # replaces the run's planner.grad_tol (null: the run's)
+    grad_test: str | None = None  # replaces the run's planner.grad_test (null: the run's)
     seed: int = 0  # of the Laplace draws, the placebo's shuffle and the resamples
     out: str | None = None  # also write the report to this file
 
@@ -221,6 +224,8 @@ def check(
     estimator: str = DEMONSTRATION,
     bootstrap: str = "linearised",
     plans: str = "continued",
+    grad_tol: float | None = None,
+    grad_test: str | None = None,
 ) -> tuple[bool, str, dict[str, Any]]:
     """(passed, Markdown report, numbers) of the well-specified check on one training run,
     with z from the run's source ``z``, decided on the two-stage interval of ``statistic``.
@@ -234,8 +239,11 @@ def check(
     of the two-stage intervals are resampled (``BOOTSTRAPS``). ``plans``: how the
     two-stage intervals' plans are made (``PLAN_STARTS``: ``cold`` from the planner's neutral
     starts, ``continued`` from each model's plan under its fitted weights, ``linearised`` that
-    plan moved to first order). The numbers hold
-    ``seconds``, the time of each part (draws, fits, plans, two_stage).
+    plan moved to first order). ``grad_tol`` and ``grad_test`` replace the run's planner
+    stopping test for every plan of the check (the draws' optima, the fits' plans and the
+    two-stage plans), to show that a verdict does not rest on how tightly the plans are
+    solved. The numbers hold ``seconds``, the time of each part (draws, fits, plans,
+    two_stage).
     """
     check_method(estimator, "estimator")
     if bootstrap not in BOOTSTRAPS:
@@ -255,6 +263,10 @@ def check(
         raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
     if placebo not in PLACEBO_SOURCES:
         raise DataError(f"placebo {placebo!r}; expected one of {PLACEBO_SOURCES}")
+    if grad_tol is not None and not grad_tol > 0:
+        raise DataError(f"grad_tol {grad_tol!r}; expected a positive planner tolerance")
+    if grad_test is not None and grad_test not in GRAD_TESTS:
+        raise DataError(f"grad_test {grad_test!r}; expected one of {GRAD_TESTS}")
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     stages = run_stages(cfg, run_dir, None)
@@ -277,7 +289,10 @@ def check(
     planted = torch.tensor([theta_pz, theta_fz], dtype=torch.float64)
     theta_star = torch.cat([stages.rewards["baseline"].reward.theta, planted])
     star = LinearReward(theta_star, FEATURE_NAMES, config, fit_normaliser(scenes["train"], config))
-    planner = build(PlannerConfig, cfg["planner"], "planner")
+    planner_keys = dict(cfg["planner"])
+    overrides = {"grad_tol": grad_tol, "grad_test": grad_test}
+    planner_keys.update({key: value for key, value in overrides.items() if value is not None})
+    planner = build(PlannerConfig, planner_keys, "planner")
     generator = torch.Generator().manual_seed(seed)
     drawn, counts = {}, {}
     for split in ("train", "test"):
@@ -347,6 +362,8 @@ def check(
         "estimator": estimator,
         "bootstrap": bootstrap,
         "plans": plans,
+        "grad_tol": planner.grad_tol,
+        "grad_test": planner.grad_test,
         "statistic": statistic,
         "theta_star": theta_star.tolist(),
         "theta": {name: list(fit.theta) for name, fit in fits.items()},
@@ -370,7 +387,8 @@ def _report(numbers: dict[str, Any], effect: bool, passed: bool) -> str:
         f"c_f = {numbers['c_f']:.3g}, z_shrink {numbers['z_shrink']}, z_features "
         f"{numbers['z_features']}, placebo {numbers['placebo']}, estimator "
         f"{numbers['estimator']}, {numbers['bootstrap']} bootstrap, {numbers['plans']} two-stage "
-        "plans; drawn test lane changes)",
+        f"plans, planner grad_tol {numbers['grad_tol']:.0e} ({numbers['grad_test']} test); drawn "
+        "test lane changes)",
         "",
         f"- theta* ({', '.join(FEATURE_NAMES)}): {weights(numbers['theta_star'])}",
     ]
@@ -442,6 +460,8 @@ def well_specified_check(options: WellSpecifiedConfig) -> int:
             estimator=options.estimator,
             bootstrap=options.bootstrap,
             plans=options.plans,
+            grad_tol=options.grad_tol,
+            grad_test=options.grad_test,
         )
         return passed, text
 
