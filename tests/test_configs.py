@@ -137,6 +137,7 @@ def test_the_known_answer_evaluation_is_one_setting(tmp_path):
         ["placebo_shuffled", "unpredictability"],
         ["placebo_stratified", "unpredictability"],
         ["baseline", "unpredictability_before_start"],
+        ["placebo_shuffled", "unpredictability_before_start"],
     ]
     assert isinstance(check(cfg), EvaluateConfig)
 

@@ -4,7 +4,8 @@
 # control beside the paper's two rewards:
 #   python evaluate.py run_dir=outputs/synthetic/known_answer_effectTrue evaluation=known_answer
 # The check decides on baseline and placebo_shuffled (or, with placebo=placebo_stratified, the
-# stratified placebo) against unpredictability; labels shows what a perfect z would give.
+# stratified placebo) against unpredictability (or, with aware=unpredictability_before_start,
+# against the z that cannot see the lane change); labels shows what a perfect z would give.
 two_stage:
   comparisons:
     - [baseline, unpredictability]
@@ -12,3 +13,4 @@ two_stage:
     - [placebo_shuffled, unpredictability]
     - [placebo_stratified, unpredictability]
     - [baseline, unpredictability_before_start]
+    - [placebo_shuffled, unpredictability_before_start]
