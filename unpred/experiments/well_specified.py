@@ -72,7 +72,7 @@ from unpred.irl.uncertainty import (
 )
 from unpred.pipeline.run import load_run_config, run_stages
 from unpred.pipeline.stages import feature_config, fit_normaliser, irl_section
-from unpred.planning.planner import GRAD_TESTS, PlannerConfig, plan
+from unpred.planning.planner import PlannerConfig, plan
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import BASELINE_FEATURES, FEATURE_NAMES, FeatureConfig
@@ -263,10 +263,13 @@ def check(
         raise DataError(f"statistic {statistic!r}; expected one of {sorted(STATISTICS)}")
     if placebo not in PLACEBO_SOURCES:
         raise DataError(f"placebo {placebo!r}; expected one of {PLACEBO_SOURCES}")
-    if grad_tol is not None and not grad_tol > 0:
-        raise DataError(f"grad_tol {grad_tol!r}; expected a positive planner tolerance")
-    if grad_test is not None and grad_test not in GRAD_TESTS:
-        raise DataError(f"grad_test {grad_test!r}; expected one of {GRAD_TESTS}")
+    planner_overrides = {
+        key: value
+        for key, value in (("grad_tol", grad_tol), ("grad_test", grad_test))
+        if value is not None
+    }
+    # The planner's own checks, before any stage runs.
+    build(PlannerConfig, planner_overrides, "planner")
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     stages = run_stages(cfg, run_dir, None)
@@ -289,10 +292,7 @@ def check(
     planted = torch.tensor([theta_pz, theta_fz], dtype=torch.float64)
     theta_star = torch.cat([stages.rewards["baseline"].reward.theta, planted])
     star = LinearReward(theta_star, FEATURE_NAMES, config, fit_normaliser(scenes["train"], config))
-    planner_keys = dict(cfg["planner"])
-    overrides = {"grad_tol": grad_tol, "grad_test": grad_test}
-    planner_keys.update({key: value for key, value in overrides.items() if value is not None})
-    planner = build(PlannerConfig, planner_keys, "planner")
+    planner = build(PlannerConfig, {**cfg["planner"], **planner_overrides}, "planner")
     generator = torch.Generator().manual_seed(seed)
     drawn, counts = {}, {}
     for split in ("train", "test"):
