@@ -317,3 +317,31 @@ def test_the_optuna_search_loads_and_its_space_parses():
     sweeper = instantiate(cfg.hydra.sweeper)
     # Hydra's plugin scan imports the sweeper module anew: compare by name, not identity.
     assert type(sweeper).__qualname__ == OptunaSweeper.__qualname__
+
+
+def test_method_paper_restores_every_paper_value_and_a_c_its_gap_tolerates():
+    from unpred.pipeline.provenance import PAPER_VALUES, options_note
+
+    _, resolved = composed("train", ["method=paper"])
+    for dotted, value in PAPER_VALUES.items():
+        node = resolved
+        for part in dotted.split("."):
+            node = node[part]
+        assert node == value, dotted
+    # The subtracted gap |p - p_i|^2 - c z^2 overflows at the default 3e5 (docs/method/features.md).
+    assert resolved["features"]["c_p"] == resolved["features"]["c_f"] == 2.0e4
+    assert "All as the paper's" in options_note(resolved, model_specs(resolved))
+    _, default = composed("train", [])
+    assert default["features"]["c_p"] == default["features"]["c_f"] == 3.0e5
+
+
+def test_the_main_jobs_default_options_are_a_calibrated_configuration():
+    """The tables of `make run` state measured error rates, not "not calibrated"."""
+    from unpred.pipeline.calibrated import calibration_note
+
+    _, train = composed("train", [])
+    _, evaluate = composed("evaluate", ["run_dir=unused"])
+    note = calibration_note(train, evaluate)
+    assert note.startswith("Effect test calibrated with these options"), note
+    _, paper = composed("train", ["method=paper"])
+    assert calibration_note(paper, evaluate).startswith("Effect test: not calibrated"), note

@@ -25,7 +25,8 @@ def world():
 
 @pytest.fixture(scope="module")
 def datamodule(world):
-    dm = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=5))
+    plain = DataConfig(stride_frames=5, batching="sample")
+    dm = PredictorDataModule(world.tracks, SamplingConfig(), plain)
     dm.setup()
     return dm
 
@@ -116,10 +117,9 @@ def test_grid_matches_a_brute_force_search(datamodule, world):
 
 
 def test_history_reference_target_shifts_neighbours_by_their_offset(world):
-    own = PredictorDataModule(world.tracks, SamplingConfig(), DataConfig(stride_frames=5))
-    target = PredictorDataModule(
-        world.tracks, SamplingConfig(history_reference="target"), DataConfig(stride_frames=5)
-    )
+    plain = DataConfig(stride_frames=5, batching="sample")  # another reference: plain batches
+    own = PredictorDataModule(world.tracks, SamplingConfig(), plain)
+    target = PredictorDataModule(world.tracks, SamplingConfig(history_reference="target"), plain)
     own.setup()
     target.setup()
     ids = np.arange(40)

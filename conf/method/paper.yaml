@@ -7,6 +7,8 @@ features:
   form: paper             # |d|, |a|, the step gate of h1 and max(|v|, floor) as written
   z_shrink: subtract      # |p - p_i|^2 - c z^2 (overflows where c z^2 exceeds the gap when crawling)
   z_features: paper       # phi_pz, phi_fz themselves, not their increments over phi_p, phi_f
+  c_p: 2.0e4              # the paper gives no value; the subtracted gap overflows at the default 3e5
+  c_f: 2.0e4
 predictor:
   z:
     window: trailing      # z at step k from the motion up to k (can react to the lane change)

@@ -7,8 +7,9 @@
 # samples at one per second of track, of which 20,000 are drawn). The reference NGSIM
 # training used every sample (every 0.2 s) for the same 5 + 3 epochs:
 #   predictor.data.stride_frames=2 predictor.data.max_train_samples=null
-# predictor.data.batching=frame keeps each frame's samples together and encodes each distinct
-# history once: about 2x the training samples/s at the same test RMSE (bench_predictor.py).
+# predictor.data.batching=frame (default) keeps each frame's samples together and encodes each
+# distinct history once: about 2x the training samples/s of plain batches (=sample) at the same
+# test RMSE (bench_predictor.py).
 # Where this differs from the reference CS-LSTM code, and the options that give its choices
 # (training.maneuver_loss=reference_bce, data.neighbour_splits=same, ...): the table in
 # docs/method/predictor.md#departures-from-the-reference-code.

@@ -64,8 +64,8 @@ class DataConfig:
     reference code, whose training set holds the training split's tracks alone; a neighbour of
     another split leaves its cell empty (the grid is still built from every car).
 
-    ``batching``: how training batches are drawn. ``sample`` (default): ``batch_size`` samples
-    shuffled independently. ``frame``: the samples of one (period, frame) stay together, the
+    ``batching``: how training batches are drawn. ``sample``: ``batch_size`` samples shuffled
+    independently. ``frame`` (default): the samples of one (period, frame) stay together, the
     frames in a new random order each epoch (:class:`FrameGroupedSampler`), and each batch
     stores and encodes every distinct history once (:class:`SharedBatch`): the cars of a frame
     are each other's neighbours, so a batch holds about a third as many histories (needs
@@ -81,7 +81,7 @@ class DataConfig:
     eval_batch_size: int = 512  # validation/test batches (no gradients, so larger is cheaper)
     num_workers: int = 0  # batches are cheap vectorised gathers; workers cost a core
     neighbour_splits: str = "all"  # "all" or "same" (the reference code's)
-    batching: str = "sample"  # "sample" or "frame" (shared histories, faster)
+    batching: str = "frame"  # "frame" (shared histories, about 2x faster) or "sample"
 
     def __post_init__(self) -> None:
         for name in ("batch_size", "eval_batch_size", "stride_frames"):
@@ -145,7 +145,8 @@ class PredictorDataModule(pl.LightningDataModule):
             raise ConfigError(
                 "predictor.data.batching='frame' shares each history between the grids it is "
                 "in, which needs predictor.sampling.history_reference='own', got "
-                f"{sampling.history_reference!r}"
+                f"{sampling.history_reference!r} (with another reference, set "
+                "predictor.data.batching=sample)"
             )
         self.tracks = tracks
         self.sampling = sampling

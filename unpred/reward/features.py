@@ -82,15 +82,16 @@ class FeatureConfig:
       of travel scores e^-1 and two seconds e^-4: the usual 1-2 s time-headway range.
     - c = 1.0 /rad: a car 20 m ahead in the next lane (a ~ 0.18 rad) keeps h1 ~ 0.83,
       one at 45 degrees 0.46.
-    - c_p, c_f = 2e4 m^2/m^2: z from a 0.2 s look-back is centimetres, and c z^2 is
-      subtracted from squared gaps of hundreds of m^2 (a 1 s gap at 25 m/s is 625 m^2):
-      z = 0.02 m removes 8 m^2, z = 0.05 m 50 m^2 and z = 0.2 m 800 m^2, so only clearly
-      unpredictable neighbours look closer. With the paper-sized c of tens, phi_pz and phi_fz
-      are copies of phi_p and phi_f. In the synthetic worlds the predictor's z averages
-      0.032 m for steady neighbours and 0.040-0.052 m for erratic ones, and at 2e4 phi_pz is
-      then within 3-8 % of phi_p: a reward-form effect planted on that z is absorbed by
-      theta_p. c_p of about 3e5 makes the z features distinct there (README, "The
-      well-specified check"); the default is kept until a sweep (docs/method/sweeps.md) chooses.
+    - c_p, c_f = 3e5 m^2/m^2: z from a 0.2 s look-back is centimetres, and c z^2 shrinks
+      squared gaps of hundreds of m^2 (a 1 s gap at 25 m/s is 625 m^2): at 3e5, z = 0.02 m
+      weighs 120 m^2, z = 0.05 m 750 m^2, so only clearly unpredictable neighbours look
+      closer. In the synthetic worlds the predictor's z averages 0.032 m for steady
+      neighbours and 0.040-0.052 m for erratic ones; at the former default 2e4 phi_pz was
+      within 3-8 % of phi_p there, and a reward-form effect planted on that z was absorbed
+      by theta_p (the effect test found nothing planted). 3e5 is the calibrated value: the
+      effect test's power and false-positive rate are measured there (docs/selfcheck.md,
+      "Calibration"). The paper gives no value; ``method=paper`` sets 2e4, which its
+      subtracted gap tolerates (it overflows at 3e5 when crawling).
     - speed_floor = 0.5 m/s keeps t^2 s(v)^2 away from 0 in stopped traffic.
     - eps_distance = 0.1 m, eps_angle = 0.05 rad: the smooth |.| differs from |.| by less
       than eps; gate_width = 0.1 rad: the logistic gate goes from 0.83 to 0.17 over
@@ -107,8 +108,8 @@ class FeatureConfig:
     t_p: float = 1.0
     t_f: float = 1.0
     c: float = 1.0
-    c_p: float = 2.0e4
-    c_f: float = 2.0e4
+    c_p: float = 3.0e5
+    c_f: float = 3.0e5
     speed_floor: float = 0.5
     form: str = "smooth"
     eps_distance: float = 0.1
