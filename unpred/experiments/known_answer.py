@@ -87,7 +87,7 @@ class KnownAnswerConfig:
 ConfigStore.instance().store(name=f"{CONFIG_NAME}_schema", node=KnownAnswerConfig)
 
 
-def _metrics(run_dir: Path) -> dict[str, float]:
+def run_metrics(run_dir: Path) -> dict[str, float]:
     path = Path(run_dir) / "metrics.json"
     if not path.is_file():
         raise DataError("no metrics.json: run train.py and evaluate.py on it first", file=path)
@@ -119,7 +119,7 @@ def _comparisons(metrics: dict[str, float], split: str) -> dict[tuple[str, str],
     return out
 
 
-def _two_stage(
+def two_stage_by_pair(
     metrics: dict[str, float], split: str, statistic: str = "mean"
 ) -> dict[tuple[str, str], dict]:
     """(a, b) -> {point, low, high, share, n_resamples} of every two-stage interval of
@@ -221,11 +221,11 @@ def check(
     model against the baseline and against ``placebo``."""
     if statistic not in STATISTICS:
         raise ConfigError(f"statistic: {statistic!r}; expected one of {sorted(STATISTICS)}")
-    on_metrics, off_metrics = _metrics(on_dir), _metrics(off_dir)
+    on_metrics, off_metrics = run_metrics(on_dir), run_metrics(off_dir)
     on, off = _comparisons(on_metrics, split), _comparisons(off_metrics, split)
     # The deciding statistic's rows first.
     joints = {
-        s: (_two_stage(on_metrics, split, s), _two_stage(off_metrics, split, s))
+        s: (two_stage_by_pair(on_metrics, split, s), two_stage_by_pair(off_metrics, split, s))
         for s in sorted(STATISTICS, key=lambda name: name != statistic)
     }
     on2, off2 = joints[statistic]
