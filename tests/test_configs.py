@@ -333,6 +333,11 @@ def test_method_paper_restores_every_paper_value_and_a_c_its_gap_tolerates():
     assert "All as the paper's" in options_note(resolved, model_specs(resolved))
     _, default = composed("train", [])
     assert default["features"]["c_p"] == default["features"]["c_f"] == 3.0e5
+    # The labels control keeps its c_p z^2 = 800 m^2 with either c_p.
+    for cfg in (resolved, default):
+        assert cfg["features"]["c_p"] * cfg["reward"]["label_z_m"] ** 2 == pytest.approx(
+            800, rel=2e-3
+        )
 
 
 def test_the_main_jobs_default_options_are_a_calibrated_configuration():

@@ -101,3 +101,19 @@ def test_a_seed_without_both_worlds_is_skipped_and_none_is_bad_input(tmp_path, c
 
 def test_cfg_job_shows_every_key(tmp_path, capsys):
     assert_cfg_job_shows_every_key(command, tmp_path, capsys, IdmSeedsConfig)
+
+
+def test_another_run_name_pattern_and_a_bad_one(tmp_path, capsys):
+    runs = tmp_path / "runs"
+    for effect in (True, False):
+        world(runs, 7, effect, lows(0.001, 0.002) if effect else lows(-0.001, -0.001))
+    for effect in (True, False):
+        (runs / f"known_answer_seed7_effect{effect}").rename(runs / f"w7_{effect}_copy")
+    out = f"out_dir={tmp_path / 'out'}"
+    pattern = "run_name='w{seed}_{effect}_copy'"  # quoted: braces are Hydra syntax
+    assert command(tmp_path, f"runs_dir={runs}", out, "seeds=[7]", pattern) == 0
+    assert report(tmp_path)["unpredictability"]["found_with"] == 1
+    assert "\"run_name='w{seed}_{effect}_copy'\"" in (tmp_path / "out" / "idm_seeds.md").read_text()
+    assert_bad_input_names_the_key(
+        command, tmp_path, capsys, [([f"runs_dir={runs}", out, "run_name='w{lane}'"], "run_name")]
+    )

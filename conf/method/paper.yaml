@@ -9,6 +9,8 @@ features:
   z_features: paper       # phi_pz, phi_fz themselves, not their increments over phi_p, phi_f
   c_p: 2.0e4              # the paper gives no value; the subtracted gap overflows at the default 3e5
   c_f: 2.0e4
+reward:
+  label_z_m: 0.2          # the labels control (known-answer runs): c_p z^2 = 800 m^2 at c_p = 2e4
 predictor:
   z:
     window: trailing      # z at step k from the motion up to k (can react to the lane change)

@@ -5,11 +5,12 @@
 
 The known-answer check (:mod:`unpred.experiments.known_answer`) compares one world with the
 planted caution and one without. This command reads the evaluated pairs of several world seeds,
-``<runs_dir>/known_answer_seed<seed>_effect{True,False}`` (made by ``train.py
+``<runs_dir>/known_answer_seed<seed>_effect{True,False}`` (``run_name``, a pattern with the
+fields ``{seed}`` and ``{effect}``; made by ``train.py
 experiment=known_answer seed=<seed> run_name=...`` and ``evaluate.py evaluation=known_answer``,
 docs/selfcheck.md), and counts, per z-aware model, the seeds on which it is **found** (the lower
 ends of its median two-stage intervals against the baseline and the placebo both above 0, the
-rule of the calibration study) with the effect and without it. The issue's target: found on at
+rule of the calibration study) with the effect and without it. The target: found on at
 least 80 % of the seeds with the effect (4 of 5) and at most 20 % without (1 of 5). The labels
 control (the generator's erratic label as z) is compared with the baseline only, since no
 placebo is fitted for it: it shows what a perfect z would give.
@@ -66,6 +67,9 @@ class IdmSeedsConfig:
         default_factory=lambda: [AWARE, "unpredictability_before_start"]
     )  # the z-aware models counted (the first decides the exit status)
     placebo: str = PLACEBO
+    # The folder of one world under runs_dir, with the fields {seed} and {effect}; quote it on
+    # the command line: "run_name='known_answer_seed{seed}_effect{effect}_mine'".
+    run_name: str = RUN_NAME
 
 
 ConfigStore.instance().store(name=f"{CONFIG_NAME}_schema", node=IdmSeedsConfig)
@@ -85,13 +89,13 @@ def _found(lows: dict[str, float]) -> bool:
 
 
 def read_seeds(
-    runs_dir: Path, seeds: list[int], split: str, statistic: str
+    runs_dir: Path, seeds: list[int], split: str, statistic: str, run_name: str = RUN_NAME
 ) -> dict[int, dict[str, dict]]:
     """seed -> {"on": two-stage intervals, "off": ...} of every seed whose two worlds are
     both evaluated (the others are skipped with a warning)."""
     out = {}
     for seed in seeds:
-        dirs = {w: runs_dir / RUN_NAME.format(seed=seed, effect=e)
+        dirs = {w: runs_dir / run_name.format(seed=seed, effect=e)
                 for w, e in (("on", True), ("off", False))}  # fmt: skip
         try:
             out[seed] = {
@@ -190,17 +194,25 @@ def idm_seeds(options: IdmSeedsConfig) -> int:
     if not options.models:
         raise ConfigError("models: name at least one z-aware model")
     runs_dir, out_dir = Path(options.runs_dir), Path(options.out_dir)
-    per_seed = read_seeds(runs_dir, list(options.seeds), options.split, options.statistic)
+    try:
+        expected = options.run_name.format(seed="<seed>", effect="{True,False}")
+    except (KeyError, IndexError, ValueError) as err:
+        raise ConfigError(
+            f"run_name={options.run_name!r}: only the fields {{seed}} and {{effect}} ({err})"
+        ) from err
+    per_seed = read_seeds(
+        runs_dir, list(options.seeds), options.split, options.statistic, options.run_name
+    )
     if not per_seed:
         raise DataError(
-            "no seed with both worlds evaluated (expected "
-            f"{RUN_NAME.format(seed='<seed>', effect='{True,False}')}/metrics.json)",
+            f"no seed with both worlds evaluated (expected {expected}/metrics.json)",
             file=runs_dir,
         )
     rows = summarise(per_seed, list(options.models), options.placebo)
     provenance = {
         **provenance_of(out_dir),
-        "command": f"python -m unpred.experiments.idm_seeds runs_dir={runs_dir} out_dir={out_dir}",
+        "command": f"python -m unpred.experiments.idm_seeds runs_dir={runs_dir} out_dir={out_dir}"
+        + ("" if options.run_name == RUN_NAME else f" \"run_name='{options.run_name}'\""),
     }
     atomic_write_text(out_dir / "idm_seeds.json", json.dumps(rows, indent=2) + "\n")
     text = markdown(rows, provenance, options.statistic)

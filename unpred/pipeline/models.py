@@ -48,11 +48,14 @@ class RewardConfig:
 
     - models: name -> :class:`RewardModel`, or null to leave a model of the defaults out
     - label_z_m: the z (m) the ``labels`` source gives a neighbour the synthetic generator made
-      erratic (0 for the others)
+      erratic (0 for the others). The z features see it as c_p z^2: 0.0516 m gives 800 m^2 at
+      the default c_p = 3e5, the shrink the IDM drivers' caution is sized by (and that 0.2 m
+      gave at the former default 2e4; ``method=paper`` keeps that pair). Scale it with c_p:
+      z = sqrt(800 m^2 / c_p).
     """
 
     models: dict[str, RewardModel | None] = field(default_factory=dict)
-    label_z_m: float = 0.2
+    label_z_m: float = 0.0516
 
 
 @dataclass(frozen=True)
