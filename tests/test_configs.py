@@ -320,14 +320,11 @@ def test_the_optuna_search_loads_and_its_space_parses():
 
 
 def test_method_paper_restores_every_paper_value_and_a_c_its_gap_tolerates():
-    from unpred.pipeline.provenance import PAPER_VALUES, options_note
+    from unpred.pipeline.provenance import PAPER_VALUES, configuration, options_note
 
     _, resolved = composed("train", ["method=paper"])
-    for dotted, value in PAPER_VALUES.items():
-        node = resolved
-        for part in dotted.split("."):
-            node = node[part]
-        assert node == value, dotted
+    options = configuration(resolved, model_specs(resolved))["options"]
+    assert {key: options[key] for key in PAPER_VALUES} == PAPER_VALUES
     # The subtracted gap |p - p_i|^2 - c z^2 overflows at the default 3e5 (docs/method/features.md).
     assert resolved["features"]["c_p"] == resolved["features"]["c_f"] == 2.0e4
     assert "All as the paper's" in options_note(resolved, model_specs(resolved))

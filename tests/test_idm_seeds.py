@@ -56,7 +56,7 @@ def test_four_of_five_with_the_effect_and_one_without_meet_the_targets(tmp_path)
     assert command(tmp_path, f"runs_dir={runs}", f"out_dir={tmp_path / 'out'}") == 0
     rows = report(tmp_path)
     aware = rows["unpredictability"]
-    assert (aware["found_with"], aware["n_with"], aware["found_without"]) == (4, 5, 1)
+    assert (aware["found_with"], aware["n_seeds"], aware["found_without"]) == (4, 5, 1)
     assert aware["meets_targets"] and aware["share_with"] == 0.8
     assert aware["share_with_ci"][0] < 0.8 < aware["share_with_ci"][1]
     # The before-start z never beats the baseline here; labels is compared with it only.
@@ -86,7 +86,7 @@ def test_a_seed_without_both_worlds_is_skipped_and_none_is_bad_input(tmp_path, c
     world(runs, 0, False, lows(-0.001, -0.001))
     out = f"out_dir={tmp_path / 'out'}"
     assert command(tmp_path, f"runs_dir={runs}", out) == 0
-    assert report(tmp_path)["unpredictability"]["n_with"] == 1
+    assert report(tmp_path)["unpredictability"]["n_seeds"] == 1
     assert_bad_input_names_the_key(
         command,
         tmp_path,

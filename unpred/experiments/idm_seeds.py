@@ -15,11 +15,12 @@ least 80 % of the seeds with the effect (4 of 5) and at most 20 % without (1 of 
 control (the generator's erratic label as z) is compared with the baseline only, since no
 placebo is fitted for it: it shows what a perfect z would give.
 
-Writes ``<out_dir>/idm_seeds.json`` (one object per model: ``found_with`` / ``n_with``, their
-share and exact 95 % interval, the same ``_without``, ``meets_targets`` and every seed's lower
-ends) and ``idm_seeds.md`` (the tables, with the command and commit). Seeds whose folders are
-missing or not evaluated are skipped with a warning. Exit status 0 when the first model of
-``models`` meets the targets, 1 when not, 2 on bad input (no seed with both worlds evaluated).
+Writes ``<out_dir>/idm_seeds.json`` (one object per model: ``found_with`` / ``n_seeds``, their
+share and exact 95 % interval, the same ``_without`` over the same seeds, ``meets_targets`` and
+every seed's lower ends) and ``idm_seeds.md`` (the tables, with the command and commit).
+Seeds whose folders are missing or not evaluated are skipped with a warning. Exit status 0
+when the first model of ``models`` meets the targets, 1 when not, 2 on bad input (no seed
+with both worlds evaluated).
 """
 
 from __future__ import annotations
@@ -131,8 +132,7 @@ def summarise(
                 "against": [BASELINE] if against is None else [BASELINE, against],
                 "found_with": with_hits,
                 "found_without": without_hits,
-                "n_with": len(seeds),
-                "n_without": len(seeds),
+                "n_seeds": len(seeds),
                 "share_with": share_with,
                 "share_with_ci": ci_with,
                 "share_without": share_without,
@@ -163,8 +163,8 @@ def markdown(rows: list[dict[str, Any]], provenance: dict[str, str], statistic: 
     ]
     for r in rows:
         lines.append(
-            f"| {r['model']} | {', '.join(r['against'])} | {r['found_with']} / {r['n_with']} "
-            f"{_ci(r['share_with_ci'])} | {r['found_without']} / {r['n_without']} "
+            f"| {r['model']} | {', '.join(r['against'])} | {r['found_with']} / {r['n_seeds']} "
+            f"{_ci(r['share_with_ci'])} | {r['found_without']} / {r['n_seeds']} "
             f"{_ci(r['share_without_ci'])} | {'met' if r['meets_targets'] else 'not met'} |"
         )
     lines += ["", "Lower ends per seed (m), with the effect / without it:", ""]
