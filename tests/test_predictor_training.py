@@ -169,6 +169,8 @@ def test_fingerprint_covers_the_split_and_the_trainer_but_not_the_display(world)
         assert predictor_fingerprint(setup, world.tracks) != wanted, name
     quiet = replace(base.trainer, enable_progress_bar=True, log_every_n_steps=50)
     assert predictor_fingerprint(replace(base, trainer=quiet), world.tracks) == wanted
+    every_epoch = replace(base.training, validate_all_epochs=True)
+    assert predictor_fingerprint(replace(base, training=every_epoch), world.tracks) == wanted
 
 
 def test_a_changed_split_trains_again(trained, world, monkeypatch):
@@ -199,6 +201,30 @@ def test_resume_continues_from_the_last_epoch(trained, world, tmp_path, monkeypa
     cfg = tiny_config(resume="last", **{"training.train_epochs": 2})
     path = train_or_load_predictor(cfg, world.tracks, tmp_path)
     assert epochs == [2] and path.is_file()
+
+
+def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
+    world, tmp_path, monkeypatch
+):
+    validated = []
+    original = LitPredictor.on_validation_epoch_end
+
+    def record(self):
+        validated.append(self.current_epoch)
+        return original(self)
+
+    monkeypatch.setattr(LitPredictor, "on_validation_epoch_end", record)
+    epochs = {"training.pretrain_epochs": 2, "training.train_epochs": 1}
+    weights = {}
+    for every in (False, True):
+        validated.clear()
+        cfg = tiny_config(**epochs, **{"training.validate_all_epochs": every})
+        path = train_or_load_predictor(cfg, world.tracks, tmp_path / str(every))
+        assert validated == ([0, 1, 2] if every else [2])
+        weights[every] = torch.load(path, map_location="cpu", weights_only=True)
+        assert weights[every]["epoch"] == 2
+    for name, tensor in weights[True]["state_dict"].items():
+        assert torch.equal(tensor, weights[False]["state_dict"][name]), name
 
 
 def test_best_checkpoint_is_an_nll_epoch(trained):

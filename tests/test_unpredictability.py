@@ -12,6 +12,7 @@ from unpred.unpredictability.measure import (
     ZConfig,
     _interpolation_weights,
     compute_z,
+    compute_z_measures,
     compute_z_reference,
 )
 from unpred.utils.errors import ConfigError
@@ -82,6 +83,20 @@ def test_known_answer_with_a_constant_velocity_predictor(world, scenes):
     present = scenes.neighbour_mask
     torch.testing.assert_close(sigma[present], torch.full_like(sigma[present], 0.75 * 2**0.5))
     assert report["queries"] == int(present.sum()) == report["computed"]
+
+
+@pytest.mark.parametrize("window", ["trailing", "before_start"])
+def test_both_measures_from_one_pass_equal_each_on_its_own(world, scenes, window):
+    lit = _random_predictor()
+    options = {"window": window, "track_edges": "keep"}
+    both = compute_z_measures(lit, world.tracks, scenes, options, ("error", "sigma"))
+    for measure in ("error", "sigma"):
+        alone, report = compute_z(lit, world.tracks, scenes, {**options, "measure": measure})
+        assert torch.equal(both[measure][0], alone) and both[measure][1] == report
+        assert alone.abs().max() > 0
+    assert not torch.equal(both["error"][0], both["sigma"][0])
+    with pytest.raises(ConfigError, match="measure"):
+        compute_z_measures(lit, world.tracks, scenes, options, ("error", "spread"))
 
 
 @pytest.mark.parametrize("reference", ["own", "target"])

@@ -57,7 +57,7 @@ from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import FeatureConfig, FeatureNormaliser, compute_features
 from unpred.reward.linear import LinearReward
-from unpred.unpredictability.measure import ZConfig, compute_z
+from unpred.unpredictability.measure import MEASURES, ZConfig, compute_z_measures
 from unpred.unpredictability.sources import (
     LABELS,
     OBSERVED,
@@ -123,6 +123,40 @@ class ScenarioSets:
         return self.splits[split]
 
 
+@dataclass(frozen=True)
+class _ZTarget:
+    """Where one z source's scenarios live and the options and fingerprint they come from."""
+
+    config: ZConfig
+    out_dir: Path
+    fingerprint: str
+    label: str
+
+    @property
+    def paths(self) -> dict[str, Path]:
+        return {split: self.out_dir / f"scenarios-{split}.pt" for split in SPLITS}
+
+    def stored(self) -> bool:
+        return all(stored_fingerprint(p) == self.fingerprint for p in self.paths.values())
+
+
+def _z_target(
+    cfg: dict[str, Any], prepared: PreparedData, checkpoint: Path, run_dir: Path, variant
+) -> _ZTarget:
+    config = build(ZConfig, cfg["predictor"]["z"], "predictor.z")
+    out_dir = run_dir / "z"
+    if variant is not None:
+        changed = replace(config, **PREDICTOR_VARIANTS[variant])
+        if changed != config:
+            config, out_dir = changed, out_dir / variant
+    fp = fingerprint(
+        {k: v for k, v in asdict(config).items() if k not in _Z_RUNTIME_KEYS},
+        parents=[prepared.fingerprint, file_digest(checkpoint)],
+    )
+    label = "z" if out_dir == run_dir / "z" else f"z/{out_dir.name}"
+    return _ZTarget(config, out_dir, fp, label)
+
+
 def z_stage(
     cfg: dict[str, Any],
     prepared: PreparedData,
@@ -135,38 +169,67 @@ def z_stage(
     ``variant`` (a key of ``PREDICTOR_VARIANTS``: the sigma or before-start source) replaces
     some ``predictor.z`` options; its scenarios are kept in ``z/<variant>/``.
     """
-    config = build(ZConfig, cfg["predictor"]["z"], "predictor.z")
-    out_dir = run_dir / "z"
-    if variant is not None:
-        changed = replace(config, **PREDICTOR_VARIANTS[variant])
-        if changed != config:
-            config, out_dir = changed, out_dir / variant
-    smoothing_s = float(cfg["preprocess"]["smoothing_s"])
-    fp = fingerprint(
-        {k: v for k, v in asdict(config).items() if k not in _Z_RUNTIME_KEYS},
-        parents=[prepared.fingerprint, file_digest(checkpoint)],
-    )
-    label = "z" if out_dir == run_dir / "z" else f"z/{out_dir.name}"
-    paths = {split: out_dir / f"scenarios-{split}.pt" for split in SPLITS}
-    if all(stored_fingerprint(p) == fp for p in paths.values()):
-        record(label, "reused", out_dir)
-        return ScenarioSets({s: ScenarioBatch.load(p, fp)[0] for s, p in paths.items()}, fp)
+    return z_stages(cfg, prepared, checkpoint, run_dir, (variant,))[variant]
 
-    model = load_predictor(checkpoint, map_location=config.torch_device())
+
+def z_stages(
+    cfg: dict[str, Any],
+    prepared: PreparedData,
+    checkpoint: Path,
+    run_dir: Path,
+    variants: tuple[str | None, ...],
+) -> dict[str | None, ScenarioSets]:
+    """:func:`z_stage` of each of ``variants`` (``None``: the observed z). Variants that
+    differ only in ``measure`` and are not stored yet come from one pass of the predictor
+    (:func:`~unpred.unpredictability.measure.compute_z_measures`)."""
+    targets = {v: _z_target(cfg, prepared, checkpoint, run_dir, v) for v in variants}
+    out: dict[str | None, ScenarioSets] = {}
+    # Targets to compute, grouped by their options other than the measure.
+    groups: dict[ZConfig, list[str | None]] = {}
+    for variant, target in targets.items():
+        if target.stored():
+            record(target.label, "reused", target.out_dir)
+            out[variant] = ScenarioSets(
+                {s: ScenarioBatch.load(p, target.fingerprint)[0] for s, p in target.paths.items()},
+                target.fingerprint,
+            )
+        else:
+            groups.setdefault(replace(target.config, measure=MEASURES[0]), []).append(variant)
+    if not groups:
+        return out
+    smoothing_s = float(cfg["preprocess"]["smoothing_s"])
     index = TrackIndex(prepared.load_tracks())
-    splits, reports = {}, {}
-    for split in tqdm(SPLITS, desc=f"unpredictability {label}", leave=False):
-        scenes = prepared.load_scenarios(split)
-        if len(scenes):
-            z, reports[split] = compute_z(model, index, scenes, config, smoothing_s=smoothing_s)
-            scenes = scenes.with_z(z)
-            log.info("z on %s: %s", split, reports[split])
-        scenes.save(paths[split], fp)
-        splits[split] = scenes
-    # Queries, de-duplication and the neighbours without a full history (z = 0), per split.
-    write_json_artefact(out_dir / "report.json", fp, {"splits": reports})
-    record(label, "computed", out_dir)
-    return ScenarioSets(splits, fp)
+    for shared, members in groups.items():
+        model = load_predictor(checkpoint, map_location=shared.torch_device())
+        measures = tuple(dict.fromkeys(targets[v].config.measure for v in members))
+        splits: dict[str | None, dict[str, ScenarioBatch]] = {v: {} for v in members}
+        reports: dict[str | None, dict[str, Any]] = {v: {} for v in members}
+        labels = ", ".join(targets[v].label for v in members)
+        for split in tqdm(SPLITS, desc=f"unpredictability {labels}", leave=False):
+            scenes = prepared.load_scenarios(split)
+            by_measure = (
+                compute_z_measures(model, index, scenes, shared, measures, smoothing_s=smoothing_s)
+                if len(scenes)
+                else {}
+            )
+            for variant in members:
+                target = targets[variant]
+                with_z = scenes
+                if len(scenes):
+                    z, reports[variant][split] = by_measure[target.config.measure]
+                    with_z = scenes.with_z(z)
+                    log.info("%s on %s: %s", target.label, split, reports[variant][split])
+                with_z.save(target.paths[split], target.fingerprint)
+                splits[variant][split] = with_z
+        for variant in members:
+            target = targets[variant]
+            # Queries, de-duplication and the neighbours without a full history (z = 0).
+            write_json_artefact(
+                target.out_dir / "report.json", target.fingerprint, {"splits": reports[variant]}
+            )
+            record(target.label, "computed", target.out_dir)
+            out[variant] = ScenarioSets(splits[variant], target.fingerprint)
+    return out
 
 
 def scenario_sources(
@@ -185,13 +248,12 @@ def scenario_sources(
     transforms of the observed z, recomputed on the fly (they cost
     milliseconds) and fingerprinted by the observed z and the seed.
     """
-    observed = z_stage(cfg, prepared, checkpoint, run_dir)
-    out = {OBSERVED: observed}
+    variants = (None, *(s for s in dict.fromkeys(sources) if s in PREDICTOR_VARIANTS))
+    from_predictor = z_stages(cfg, prepared, checkpoint, run_dir, variants)
+    observed = from_predictor.pop(None)
+    out = {OBSERVED: observed, **from_predictor}
     for source in dict.fromkeys(sources):
         if source in out:
-            continue
-        if source in PREDICTOR_VARIANTS:
-            out[source] = z_stage(cfg, prepared, checkpoint, run_dir, variant=source)
             continue
         if source == LABELS:
             value = build(RewardConfig, cfg["reward"], "reward").label_z_m

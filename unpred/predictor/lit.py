@@ -63,6 +63,10 @@ class TrainingConfig:
       epoch, ``pretrain_epochs``, since the sigmas of an MSE epoch are untrained and its NLL
       says nothing; ``0``: every epoch (the former behaviour). No eligible epoch (e.g.
       ``train_epochs: 0``): the stage uses the last checkpoint.
+    - ``validate_all_epochs``: validate every epoch (TensorBoard's validation curves from
+      epoch 0). By default (``False``) the epochs before ``first_checkpoint_epoch`` are not
+      validated, since they cannot be chosen; the trained weights are the same either way, so
+      this key is not part of the predictor's fingerprint.
     """
 
     pretrain_epochs: int = 5  # MSE on the means
@@ -72,6 +76,7 @@ class TrainingConfig:
     seed: int = 0  # Lightning's seed_everything before training; also draws the samples
     maneuver_loss: str = "cross_entropy"  # or "reference_bce" (the reference code's)
     checkpoint_monitor_from_epoch: int | None = None  # None: the first NLL epoch; 0: any
+    validate_all_epochs: bool = False  # False: validate from first_checkpoint_epoch on
 
     def __post_init__(self) -> None:
         if self.pretrain_epochs < 0 or self.train_epochs < 0 or self.epochs < 1:

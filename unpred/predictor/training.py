@@ -35,7 +35,7 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from unpred.predictor.accuracy import write_metrics
-from unpred.predictor.callbacks import PhaseModelCheckpoint
+from unpred.predictor.callbacks import PhaseModelCheckpoint, ValidationFromEpoch
 from unpred.predictor.checkpoint import load_compatible
 from unpred.predictor.cslstm import CSLSTMArchitecture
 from unpred.predictor.datamodule import DataConfig, PredictorDataModule, VehicleSplit
@@ -182,7 +182,8 @@ def predictor_fingerprint(setup: PredictorSetup, tracks: pd.DataFrame) -> str:
         "model": asdict(setup.model),
         "sampling": asdict(setup.sampling),
         "data": asdict(setup.data),
-        "training": asdict(setup.training),
+        # Which epochs are validated changes what is logged, not the weights.
+        "training": {k: v for k, v in asdict(setup.training).items() if k != "validate_all_epochs"},
         "split": asdict(setup.split),
         "trainer": trainer,
         "best": {"monitor": checkpoint.monitor, "mode": checkpoint.mode},
@@ -262,7 +263,10 @@ def train_or_load_predictor(
     checkpoint = instantiate(asdict(setup.callbacks.model_checkpoint), dirpath=str(ckpt_dir))
     if isinstance(checkpoint, PhaseModelCheckpoint):
         checkpoint.monitor_from_epoch = setup.training.first_checkpoint_epoch
-    trainer = build_trainer(setup, out_dir, [checkpoint])
+    callbacks: list[Any] = [checkpoint]
+    if not setup.training.validate_all_epochs:
+        callbacks.append(ValidationFromEpoch(setup.training.first_checkpoint_epoch))
+    trainer = build_trainer(setup, out_dir, callbacks)
     trainer.fit(
         lit,
         datamodule=datamodule,

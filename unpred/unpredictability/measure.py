@@ -319,12 +319,15 @@ def _prepare(
     return _Setup(cfg, index, net, device, sampling, frames, w, decode_steps)
 
 
-def _row_z(setup: _Setup, rows: np.ndarray) -> tuple[np.ndarray, int]:
-    """z ``(U,)`` of the distinct valid query ``rows (U,)``, and the histories encoded."""
+def _row_z(
+    setup: _Setup, rows: np.ndarray, measures: tuple[str, ...]
+) -> tuple[dict[str, np.ndarray], int]:
+    """z ``(U,)`` per measure of the distinct valid query ``rows (U,)``, from one pass of the
+    network, and the histories encoded."""
     index, cfg = setup.index, setup.cfg
     # Queries at the same frame and place share most grid neighbours: batch them together.
     order = np.lexsort((index.pos[rows, 1], index.frame[rows], index.group[rows]))
-    z = np.zeros(len(rows))
+    z = {measure: np.zeros(len(rows)) for measure in measures}
     encoded = 0
     with torch.inference_mode():
         for start in range(0, len(rows), cfg.batch_size):
@@ -335,7 +338,8 @@ def _row_z(setup: _Setup, rows: np.ndarray) -> tuple[np.ndarray, int]:
             encoded += n_enc
             mean, sd = _gaussian_summary(setup.net, ctx, velocity, setup.decode_steps, cfg.mean)
             obs = _observed(index, rows[batch], setup.frames.n, setup.device)
-            z[batch] = _z_values(mean, sd, obs, setup.weights, cfg.measure).cpu().numpy()
+            for measure, values in z.items():
+                values[batch] = _z_values(mean, sd, obs, setup.weights, measure).cpu().numpy()
     return z, encoded
 
 
@@ -415,10 +419,10 @@ def _spread_plain(plan: QueryPlan, z_valid: np.ndarray, scenes: ScenarioBatch) -
     return torch.from_numpy(z)
 
 
-def _settings(setup: _Setup) -> dict[str, Any]:
+def _settings(setup: _Setup, measure: str | None = None) -> dict[str, Any]:
     cfg = setup.cfg
     return {
-        "measure": cfg.measure,
+        "measure": measure or cfg.measure,
         "mean": cfg.mean,
         "window": cfg.window,
         "track_edges": cfg.track_edges,
@@ -448,30 +452,58 @@ def compute_z(
     (slots without a valid frame, z = 0); and the settings used (``measure``, ``mean``,
     ``window``, ``track_edges``, ``edge_margin_frames``).
     """
+    cfg = build(ZConfig, config, "predictor.z")
+    by_measure = compute_z_measures(
+        model, tracks, scenes, cfg, (cfg.measure,), smoothing_s=smoothing_s
+    )
+    return by_measure[cfg.measure]
+
+
+def compute_z_measures(
+    model: LitPredictor,
+    tracks: pd.DataFrame | TrackIndex,
+    scenes: ScenarioBatch,
+    config: Mapping[str, Any] | ZConfig | None,
+    measures: tuple[str, ...],
+    *,
+    smoothing_s: float | None = None,
+) -> dict[str, tuple[torch.Tensor, dict[str, Any]]]:
+    """:func:`compute_z` for each of ``measures`` (``predictor.z.measure`` values), from one
+    query plan and one pass of the network: the measures differ only in what they take from
+    the same predictions (the error of the mean, or the predicted spread). Each value is the
+    ``(z, report)`` that :func:`compute_z` with that measure returns; ``config.measure`` is
+    not used."""
     setup = _prepare(model, tracks, config, smoothing_s)
+    for measure in measures:
+        if measure not in MEASURES:
+            raise ConfigError(f"predictor.z.measure={measure!r}; expected one of {MEASURES}")
     plan_of = trailing_plan if setup.frames.window is None else before_start_plan
     plan = plan_of(setup.index, scenes, setup.frames)
     unique_rows, inverse = np.unique(plan.rows, return_inverse=True)
-    z_unique, encoded = _row_z(setup, unique_rows)
-    z = _spread(plan, z_unique[inverse.reshape(-1)], scenes)
-    report = {
-        **plan.counts,
-        "unique_queries": len(unique_rows),
-        "histories_encoded": encoded,
-        **_settings(setup),
-    }
+    z_unique, encoded = _row_z(setup, unique_rows, tuple(dict.fromkeys(measures)))
+    out = {}
+    for measure, values in z_unique.items():
+        z = _spread(plan, values[inverse.reshape(-1)], scenes)
+        report = {
+            **plan.counts,
+            "unique_queries": len(unique_rows),
+            "histories_encoded": encoded,
+            **_settings(setup, measure),
+        }
+        out[measure] = (z.to(scenes.z.device), report)
     log.info(
-        "z (%s): %d queries, %d computed (%d unique), %d without a full history, %d at a track "
-        "edge, %d histories encoded",
+        "z (%s; %s): %d queries, %d computed (%d unique), %d without a full history, %d at a "
+        "track edge, %d histories encoded",
         setup.cfg.window,
-        report["queries"],
-        report["computed"],
-        report["unique_queries"],
-        report["no_history"],
-        report["track_edge"],
+        ", ".join(out),
+        plan.counts["queries"],
+        plan.counts["computed"],
+        len(unique_rows),
+        plan.counts["no_history"],
+        plan.counts["track_edge"],
         encoded,
     )
-    return z.to(scenes.z.device), report
+    return out
 
 
 def compute_z_reference(
