@@ -24,6 +24,10 @@ whose plan converged and is a strict maximum (as ``unpred.experiments.well_speci
     reference, timed too). Keys ``optimum_fit_s``, ``optimum_fit_n``, the split
     ``optimum_planning_s``, ``optimum_derivatives_s``, ``optimum_likelihood_s``, and
     ``laplace_fit_s``; both estimates with their z-scores against theta*.
+    ``--compare-curvature fisher_secant`` fits the same draws once more with that
+    ``irl.optimum.curvature`` (the exact Fisher information at every outer iteration), in
+    the same process: keys under ``compared``, with the time ratio and the largest
+    difference of the two estimates in standard errors.
 
 Prints torch.get_num_threads() and os.cpu_count(); ``--json`` writes every figure.
 """
@@ -143,8 +147,9 @@ def score_at_truth(world: dict, n: int) -> dict:
     }
 
 
-def fit_speed(world: dict, n: int) -> dict:
-    """(b): the paper's fit, then one fit at the optimum from it, on the first n draws."""
+def fit_speed(world: dict, n: int, curvature: str | None = None) -> dict:
+    """(b): the paper's fit, then one fit at the optimum from it, on the first n draws
+    (``curvature``: that ``OptimumConfig.curvature`` instead of the default)."""
     scene = world["scene"].select(slice(0, n))
     draws = world["draws"]
     ok = draws.negative_definite[:n]
@@ -152,7 +157,10 @@ def fit_speed(world: dict, n: int) -> dict:
     paper = fit_irl(draws.G[:n][ok], draws.Hs[:n][ok], feature_names=FEATURE_NAMES)
     paper_s = time.perf_counter() - tick
     tick = time.perf_counter()
-    result = fit_optimum(scene, FEATURE_NAMES, world["config"], world["normaliser"], paper.theta)
+    settings = OptimumConfig() if curvature is None else OptimumConfig(curvature=curvature)
+    result = fit_optimum(
+        scene, FEATURE_NAMES, world["config"], world["normaliser"], paper.theta, settings
+    )
     fit_s = time.perf_counter() - tick
     theta = world["theta"]
     # The likelihood at theta* with the plans the draws were made around: above the fit's
@@ -169,6 +177,9 @@ def fit_speed(world: dict, n: int) -> dict:
         ]
 
     return {
+        "optimum_curvature": settings.curvature,
+        "optimum_iterations": sum(s["iterations"] for s in result.starts),
+        "optimum_standard_errors": result.standard_errors,
         "optimum_fit_s": fit_s,
         "optimum_fit_n": n,
         "optimum_planning_s": result.timing["planning"],
@@ -218,6 +229,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--curvature", default=None, help="irl.optimum.curvature of (b)")
+    parser.add_argument(
+        "--compare-curvature", default=None, help="fit (b) again with this curvature"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch threads {torch.get_num_threads()}, os.cpu_count() {os.cpu_count()}")
@@ -245,7 +260,7 @@ def main() -> None:
         "    per weight, paper:  ", [round(v, 2) for v in out["demonstration_score_z_per_weight"]]
     )
     if args.n_fit > 0:
-        out.update(fit_speed(world, args.n_fit))
+        out.update(fit_speed(world, args.n_fit, args.curvature))
         print(f"(b) fit on {out['optimum_fit_n']} demonstrations: optimum "
               f"{out['optimum_fit_s']:.1f} s (planning {out['optimum_planning_s']:.1f}, "
               f"derivatives {out['optimum_derivatives_s']:.1f}, likelihood "
@@ -253,6 +268,21 @@ def main() -> None:
               f"{out['laplace_fit_s']:.2f} s; ratio {out['fit_time_ratio']:.0f}")  # fmt: skip
         for s in out["optimum_starts"]:
             print("    start", s)
+        if args.compare_curvature:
+            other = fit_speed(world, args.n_fit, args.compare_curvature)
+            se = [abs(v) if v else math.nan for v in out["optimum_standard_errors"]]
+            pairs = zip(out["optimum_theta"], other["optimum_theta"], se, strict=True)
+            shift = [abs(a - b) / s for a, b, s in pairs]
+            out["compared"] = {
+                **{k: v for k, v in other.items() if k.startswith("optimum_")},
+                "time_ratio": other["optimum_fit_s"] / out["optimum_fit_s"],
+                "max_theta_difference_se": max(shift),
+            }
+            print(f"    {other['optimum_curvature']}: {other['optimum_fit_s']:.1f} s, "
+                  f"{other['optimum_iterations']} iterations ({out['optimum_curvature']}: "
+                  f"{out['optimum_fit_s']:.1f} s, {out['optimum_iterations']}), ratio "
+                  f"{out['compared']['time_ratio']:.2f}; estimates differ by at most "
+                  f"{max(shift):.3f} standard errors")  # fmt: skip
         print(f"    log-likelihood at the fit {out['optimum_log_likelihood']:.2f}, at theta* "
               f"with its plans {out['optimum_log_likelihood_at_truth']:.2f}")  # fmt: skip
         print("    theta* ", [round(v, 3) for v in out["theta_star"]])

@@ -2,7 +2,7 @@
 
     python benchmarks/study_optimum_recovery.py [--n 250 500 1000] [--seeds 5] [--k 70]
                                                 [--extra-start uniform|none] [--threads 1]
-                                                [--json PATH]
+                                                [--curvature NAME] [--json PATH]
 
 The world of ``bench_optimum.py`` (hand-made lane changes, seven features, theta* at the
 paper's scale for the direction (0.5, 1, 1, 0.5, 1, 0.5, 1), one exact draw per scenario from
@@ -43,7 +43,7 @@ from unpred.reward.features import FEATURE_NAMES  # noqa: E402
 ESTIMATORS = ("demonstration", "optimum")
 
 
-def replicate(n: int, seed: int, k: int, extra_start: str) -> dict:
+def replicate(n: int, seed: int, k: int, extra_start: str, curvature: str | None = None) -> dict:
     """Both fits on one fresh world of n scenarios."""
     tick = time.perf_counter()
     world = well_specified_draws(n, k, 1.0, 1000 * seed + n)
@@ -54,9 +54,12 @@ def replicate(n: int, seed: int, k: int, extra_start: str) -> dict:
     paper = fit_irl(draws.G[ok], draws.Hs[ok], feature_names=FEATURE_NAMES)
     paper_s = time.perf_counter() - tick
     tick = time.perf_counter()
+    settings = OptimumConfig(extra_start=extra_start)
+    if curvature is not None:
+        settings = OptimumConfig(extra_start=extra_start, curvature=curvature)
     ours = fit_optimum(
         scene, FEATURE_NAMES, world["config"], world["normaliser"],
-        torch.as_tensor(paper.theta).clamp_min(0.0), OptimumConfig(extra_start=extra_start),
+        torch.as_tensor(paper.theta).clamp_min(0.0), settings,
     )  # fmt: skip
     ours_s = time.perf_counter() - tick
     return {
@@ -69,6 +72,7 @@ def replicate(n: int, seed: int, k: int, extra_start: str) -> dict:
             **_fit_summary(ours, ours_s),
             "n_switched": ours.n_switched,
             "n_cold_differs": ours.n_cold_differs,
+            "curvature": settings.curvature,
             "timing": ours.timing,
         },
         "world_s": world_s,
@@ -124,6 +128,7 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=70)
     parser.add_argument("--extra-start", default="uniform", choices=("uniform", "none"))
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--curvature", default=None, help="irl.optimum.curvature")
     parser.add_argument("--json", type=Path, default=None)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -136,7 +141,7 @@ def main() -> None:
         for n in args.n:
             if any(r["n"] == n and r["seed"] == seed for r in done):
                 continue
-            r = replicate(n, seed, args.k, args.extra_start)
+            r = replicate(n, seed, args.k, args.extra_start, args.curvature)
             done.append(r)
             paper_s, ours = r["demonstration"]["seconds"], r["optimum"]
             print(f"N {n} seed {seed}: paper {paper_s:.1f} s, optimum {ours['seconds']:.1f} s "

@@ -43,6 +43,7 @@ from unpred.reward.features import (
 )
 from unpred.reward.hessian_derivative import (
     assemble,
+    hessian_contraction_gradient,
     hessian_directional_derivatives,
     local_reward_derivatives,
 )
@@ -112,6 +113,30 @@ def test_hessian_derivative_matches_forward_mode_through_the_reference_hessian()
     for i in range(n):
         ref = torch.stack([along(i, d) for d in directions[i]])
         assert relative_error(T[i], ref) < 1e-12
+
+
+def test_contraction_gradient_is_the_hessian_derivative_contracted():
+    # <W, T[v]> = c . v for every direction v, c = grad_u <W, H_R(u)>: one reverse pass.
+    k, n = 9, 3
+    scene = lane_change_batch(n=n, k=k, seed=5)
+    config = FeatureConfig()
+    norm = normaliser_for(scene, config)
+    theta = torch.tensor(THETA, dtype=F64)
+    gen = torch.Generator().manual_seed(4)
+    W = torch.randn(n, 2 * k, 2 * k, generator=gen, dtype=F64)
+    W = W + W.mT
+    directions = torch.randn(n, 4, 2 * k, generator=gen, dtype=F64)
+    T = hessian_directional_derivatives(
+        scene, scene.ego_actions, directions, theta, config, norm, FEATURE_NAMES
+    )
+    c = hessian_contraction_gradient(
+        scene, scene.ego_actions, W, theta, config, norm, FEATURE_NAMES, chunk_size=2
+    )
+    expected = torch.einsum("nij,nmij->nm", W, T)
+    assert relative_error(torch.einsum("nd,nmd->nm", c, directions), expected) < 1e-12
+    # Not a contraction of the Hessian itself: the third derivatives are in it.
+    G, Hs = feature_derivatives(scene, scene.ego_actions, config, norm, FEATURE_NAMES)
+    assert relative_error(torch.einsum("nij,npij->np", W, Hs), expected[:, :1]) > 0.1
 
 
 # -------------------------------------------------- the likelihood's algebra on small problems
@@ -295,6 +320,11 @@ def test_gradient_matches_finite_differences_through_replanning(world):
         fd_plans[:, j] = (plus.actions - minus.actions).reshape(5, -1) / (2 * h)
     assert relative_error(point.grad, fd) < 1e-6
     assert relative_error(point.sensitivity, fd_plans) < 1e-5
+    # The scores alone (one reverse pass for the third derivatives) are the same scores.
+    scores = objective.differentiate(objective.at(theta, init=plans), fisher=False)
+    assert scores.fisher is None
+    assert relative_error(scores.grad, point.grad) < 1e-10
+    assert relative_error(scores.grad, fd) < 1e-6
 
 
 def test_score_at_the_truth_has_mean_zero_and_a_wrong_score_does_not():
@@ -401,6 +431,43 @@ def test_fit_is_a_stationary_point_of_its_likelihood(known_answer):
     # is negligible next to the sampling noise of the log-likelihood (order p / 2).
     assert all(t > 0 for t in result.theta)
     assert float(score @ torch.linalg.solve(info, score)) < 1e-4
+
+
+def test_bhhh_curvature_reaches_the_same_estimate_with_the_exact_fisher_at_the_end(
+    known_answer,
+):
+    theta_star, paper, result = known_answer
+    k, n = 12, 40
+    scene = lane_change_batch(n=n, k=k, seed=3)
+    config = FeatureConfig()
+    norm = normaliser_for(scene, config)
+    features = KNOWN_FEATURES
+    objective = OptimumObjective(scene, features, config, norm, OptimumConfig(), PlannerConfig())
+    at_star = objective.at(theta_star)
+
+    def derivatives(index, actions):
+        sub = scene.select(index)
+        return feature_derivatives(sub, actions.view(-1, k, 2), config, norm, features)
+
+    draws = sample_laplace_demonstrations(
+        at_star.actions.reshape(n, -1),
+        theta_star,
+        derivatives,
+        torch.Generator().manual_seed(3),
+        max_rounds=0,
+    )
+    drawn = with_ego_actions(scene, draws.actions.view(n, k, 2))
+    settings = OptimumConfig(extra_start="none", curvature="bhhh_secant")
+    bhhh = fit_optimum(drawn, features, config, norm, paper.theta, settings)
+    assert bhhh.converged, bhhh.message
+    se = torch.tensor(result.standard_errors, dtype=F64)
+    shift = (torch.tensor(bhhh.theta, dtype=F64) - torch.tensor(result.theta, dtype=F64)) / se
+    assert float(shift.abs().max()) < 0.02, shift
+    # The standard errors come from the exact Fisher information, computed at the estimate.
+    torch.testing.assert_close(
+        torch.tensor(bhhh.standard_errors, dtype=F64), se, rtol=0.02, atol=0.0
+    )
+    assert bhhh.fisher != result.fisher  # computed at its own theta, not copied
 
 
 def test_both_starts_are_reported_and_the_better_one_kept(world):

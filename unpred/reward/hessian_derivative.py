@@ -29,11 +29,11 @@ torch.func reference Hessian.
 from __future__ import annotations
 
 import torch
-from torch.func import jvp, vmap
+from torch.func import grad, jvp, vmap
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.reward.derivatives import LOCAL_BLOCK
+from unpred.reward.derivatives import LOCAL_BLOCK, local_derivatives
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import (
     FeatureConfig,
@@ -256,4 +256,115 @@ def hessian_directional_derivatives(
 
             t = vmap(along)(d_states[:, part], d_g[:, part], d_h[:, part])  # (m, c, D, D)
             out[start + sub : start + sub + t.shape[1]] = t.transpose(0, 1)
+    return out
+
+
+def _contracted_third(
+    states: torch.Tensor,
+    actions: torch.Tensor,
+    ctx: StepContext,
+    config: FeatureConfig,
+    index: list[int],
+    weight: torch.Tensor,
+    cotangent: torch.Tensor,
+) -> torch.Tensor:
+    """c_k = sum_ab C_k,ab N_k,abc (n, K, 5): the local third derivatives of each step's reward
+    contracted with symmetric ``cotangent`` C (n, K, 5, 5), without forming N_k.
+
+    c_k is the gradient wrt s_k of <C_k, L_k(s_k)> = sum_a D^2 r_k[e_a, C_k e_a]: five
+    second-order forward passes (tangents e_a and the a-th column of C, which differ per point)
+    under one reverse pass, instead of the 35 third-order passes of the full tensor.
+    """
+    n, k, _ = states.shape
+    points = torch.cat([states, actions], dim=-1).reshape(n * k, 5).detach()
+    flat_ctx = StepContext(*(t.reshape(n * k, *t.shape[2:]) for t in ctx))
+    columns = cotangent.reshape(n * k, 5, 5).permute(2, 0, 1)  # (5, P, 5): C e_a per point
+    eye = torch.eye(5, dtype=points.dtype, device=points.device)
+    unit = eye[:, None, :].expand(5, n * k, 5)
+
+    def reward(s: torch.Tensor) -> torch.Tensor:  # (P, 5) -> (P,)
+        return features_at(s[:, :3], s[:, 3:], flat_ctx, config)[:, index] @ weight
+
+    def second(s: torch.Tensor, ta: torch.Tensor, tb: torch.Tensor) -> torch.Tensor:
+        def along_a(x):
+            return jvp(reward, (x,), (ta,))[1]
+
+        return jvp(along_a, (s,), (tb,))[1]  # (P,)
+
+    def contraction(s: torch.Tensor) -> torch.Tensor:
+        return vmap(second, in_dims=(None, 0, 0))(s, unit, columns).sum()
+
+    return grad(contraction)(points).reshape(n, k, 5)
+
+
+def hessian_contraction_gradient(
+    scene: ScenarioBatch,
+    actions: torch.Tensor,
+    weights: torch.Tensor,
+    theta: torch.Tensor,
+    config: FeatureConfig,
+    normaliser: FeatureNormaliser,
+    features: tuple[str, ...],
+    *,
+    chunk_size: int = 8,
+    dt: float = DT,
+) -> torch.Tensor:
+    """c = grad_u <W, H_R(u)> (N, 2K) at actions (N, K, 2), for fixed ``weights`` W (N, 2K, 2K).
+
+    Then <W, T[v]> = c . v for every direction v: the likelihood at the optimum needs
+    tr(M T[s_k]) for its p sensitivities s_k only contracted with one matrix M per scenario,
+    and this is one reverse pass instead of p forward passes of
+    :func:`hessian_directional_derivatives` (tests hold the two equal).
+
+    By the chain rule: reverse mode through :func:`assemble` gives the cotangents of the states,
+    the local gradients l_k and Hessians L_k; through dl_k = L_k w_k and dL_k = N_k[w_k]
+    (w_k = ds_k/du v) they become one covector of s_k per step (:func:`_contracted_third` for the
+    N_k part), and one reverse pass through the rollout takes that to u.
+    """
+    if chunk_size < 1:
+        raise ConfigError(f"chunk_size must be >= 1, got {chunk_size}")
+    n, k, _ = actions.shape
+    assert weights.shape == (n, 2 * k, 2 * k), f"weights {tuple(weights.shape)}"
+    index = feature_indices(features)
+    assert theta.shape == (len(index),), f"theta {tuple(theta.shape)} for {len(index)} features"
+    actions = actions.detach()
+    weights = weights.detach().to(actions)
+    weight = normaliser.scale.to(actions)[index] * theta.to(actions)
+    x0 = scene.ego_states[:, 0].to(actions)
+    ctx = step_context(scene.to(actions.device), actions.dtype)
+    out = actions.new_empty(n, 2 * k)
+    block = max(chunk_size, LOCAL_BLOCK)
+    for start in range(0, n, block):
+        rows = slice(start, start + block)
+        x0_b, u_b = x0[rows], actions[rows]
+        ctx_b = StepContext(*(t[rows] for t in ctx))
+        states = rollout(x0_b, u_b, dt)
+        # The theta-weighted sums of the features' local derivatives: those of r_k itself.
+        local_g, local_h = (
+            t.sum(2) for t in local_derivatives(states, u_b, ctx_b, config, index, weight)
+        )
+        bar_states = torch.empty_like(states)
+        bar_g = torch.empty_like(local_g)
+        bar_h = torch.empty_like(local_h)
+        for sub in range(0, states.shape[0], chunk_size):
+            part = slice(sub, sub + chunk_size)
+            primal = tuple(
+                t[part].detach().requires_grad_(True) for t in (states, local_g, local_h)
+            )
+            with torch.enable_grad():
+                h = assemble(x0_b[part], primal[0], primal[1].unsqueeze(2),
+                             primal[2].unsqueeze(2), dt)[1][:, 0]  # fmt: skip
+                value = (weights[rows][part] * h).sum()
+                g_st, g_g, g_h = torch.autograd.grad(value, primal)
+            bar_states[part], bar_g[part], bar_h[part] = g_st, g_g, g_h
+        bar_h = 0.5 * (bar_h + bar_h.mT)  # L_k is symmetric: only its symmetric part counts
+        covector = torch.einsum("nkab,nkb->nka", local_h, bar_g) + _contracted_third(
+            states, u_b, ctx_b, config, index, weight, bar_h
+        )  # (b, K, 5) along s_k = (x_{k+1}, y_{k+1}, psi_{k+1}, v_k, omega_k)
+        u_leaf = u_b.detach().requires_grad_(True)
+        with torch.enable_grad():
+            rolled = rollout(x0_b, u_leaf, dt)
+            value = (rolled * (bar_states + covector[..., :3])).sum()
+            (through_states,) = torch.autograd.grad(value, (u_leaf,))
+        out[rows] = (through_states + covector[..., 3:]).reshape(-1, 2 * k)
     return out

@@ -112,6 +112,22 @@ def secant_correction(correction: Tensor, s: Tensor, y: Tensor, info: Tensor) ->
     return correction + update
 
 
+def uses_fisher(config: OptimumConfig) -> bool:
+    """Whether the outer steps use the exact Fisher information (else the BHHH product)."""
+    return config.curvature in ("fisher_secant", "fisher")
+
+
+def outer_curvature(point: OptimumPoint) -> Tensor:
+    """The summed curvature (p, p) of the outer step at ``point``: its Fisher information
+    where it was computed, else the BHHH product sum_n g_n g_n^T of the used scenarios'
+    scores g_n (N, p), which estimates it (it is the covariance of the score under the model,
+    and N >> p)."""
+    if point.fisher is not None:
+        return point.fisher.sum(0)
+    scores = point.grad[point.used]
+    return scores.T @ scores
+
+
 def fisher_step_size(theta: Tensor, grad: Tensor, info: Tensor) -> float:
     """max_j |(I_FF^-1 grad_F)_j| / se_j over the free weights: how far, in standard errors,
     a Fisher-scoring step would move theta (p,); grad (p,), info (p, p). 0 with no free
@@ -180,17 +196,18 @@ def run_start(
     if not bool(point.used.any()):
         why = "no plan at the start is a converged strict maximum"
         return StartRun(name, theta0.tolist(), point, 0, "no_demonstrations", why, math.nan, 0)
-    point = objective.differentiate(point.rescaled(_best_scale(point)))
+    exact = uses_fisher(config)
+    point = objective.differentiate(point.rescaled(_best_scale(point)), fisher=exact)
     history: list[dict[str, Any]] = []
     n_switched, iterations, rounds = 0, 0, 0
     p = point.theta.shape[0]
     while True:
         correction = torch.zeros(p, p, dtype=torch.float64)
-        if config.curvature == "fisher":
+        if config.curvature in ("fisher", "bhhh"):
             correction = None
         status, message, step_se = "not_converged", "maximum iterations", math.inf
         for round_iteration in range(config.max_iter + 1):
-            grad, info = point.grad.sum(0), point.fisher.sum(0)
+            grad, info = point.grad.sum(0), outer_curvature(point)
             step, se, _ = ascent_step(point.theta, grad, info, correction)
             # Convergence is judged on the plain Fisher step: a secant correction learnt
             # across a kink of the likelihood could make the corrected steps small far from
@@ -216,7 +233,9 @@ def run_start(
                          iterations + 1, jumps)  # fmt: skip
             history[-1].update(step_length=t, trials=trials, n_switched=jumps)
             previous = point
-            point = objective.differentiate(accepted.rescaled(_best_scale(accepted)))
+            point = objective.differentiate(
+                accepted.rescaled(_best_scale(accepted)), fisher=exact
+            )
             iterations += 1
             if correction is not None:
                 if jumps:  # the likelihood jumped with those plans: no curvature to learn from
@@ -226,7 +245,7 @@ def run_start(
                         correction,
                         point.theta - previous.theta,
                         previous.grad.sum(0) - point.grad.sum(0),
-                        point.fisher.sum(0),
+                        outer_curvature(point),
                     )
         if config.initial_plans != "best" or rounds >= config.branch_rounds:
             break
@@ -237,7 +256,7 @@ def run_start(
         history[-1].update(branches_swapped=swapped)
         log.info("%s start: %d plans moved to the branch nearer their demonstration", name,
                  swapped)  # fmt: skip
-        point = objective.differentiate(merged.rescaled(_best_scale(merged)))
+        point = objective.differentiate(merged.rescaled(_best_scale(merged)), fisher=exact)
     return StartRun(name, theta0.tolist(), point, iterations, status, message, step_se,
                     n_switched, history)  # fmt: skip
 
@@ -351,6 +370,9 @@ def fit_optimum(
             if run.status != "no_demonstrations":
                 cold_check(objective, run)
     kept = _pick(runs)
+    if kept.point.fisher is None:
+        # The standard errors need the exact Fisher information: once, at the estimate.
+        kept.point = objective.differentiate(kept.point, fisher=True)
     timing = {**objective.timing.as_dict(), "total": time.perf_counter() - tick}
     return _result(objective, runs, kept, features, timing)
 

@@ -21,6 +21,10 @@ Gradient (de/dtheta_k = -s_k, and s_k^T A e = G_k . e):
 
     dL_n/dtheta_k = G_k . e + 1/2 tr((A^-1 - e e^T) dA_k)
 
+The third derivatives enter the gradient only as tr(M T_k) with M = A^-1 - e e^T, and
+T_k = D_u H_R[s_k] is linear in s_k, so tr(M T_k) = c . s_k with c = grad_u tr(M H_R(u)), one
+reverse pass (:func:`optimum_score`; the Fisher information below needs every T_k).
+
 Fisher information (the covariance of the score under e ~ N(0, A^-1); positive semidefinite):
 
     I_n,jk = G_j . s_k + 1/2 tr(A^-1 dA_j A^-1 dA_k)
@@ -49,7 +53,9 @@ __all__ = [
     "curvature_at_optimum",
     "gaussian_terms",
     "optimum_log_likelihood",
+    "optimum_score",
     "optimum_value_and_grad",
+    "score_weights",
     "sensitivities",
 ]
 
@@ -165,3 +171,36 @@ def optimum_value_and_grad(
         )
         info = 0.5 * (info + info.mT) * okf[:, None, None]
     return OptimumEval(value=value, grad=grad * okf[:, None], fisher=info, ok=ok, q=q * okf)
+
+
+def score_weights(sensitivity: Sensitivity, residual: Tensor) -> Tensor:
+    """M = A^-1 - e e^T (N, D, D), the matrix the score contracts dA_k with, from the
+    Cholesky factor of A and e (N, D); zero where A is not positive definite."""
+    inverse = torch.cholesky_inverse(sensitivity.chol)
+    weights = inverse - residual[:, :, None] * residual[:, None, :]
+    return weights * sensitivity.ok.to(weights.dtype)[:, None, None]
+
+
+def optimum_score(
+    residual: Tensor,
+    G: Tensor,
+    Hs: Tensor,
+    sensitivity: Sensitivity,
+    weights: Tensor,
+    contraction: Tensor,
+) -> Tensor:
+    """dL_n/dtheta (N, p) without the third derivatives themselves.
+
+    Args:
+        residual: (N, D) e; G (N, p, D) and Hs (N, p, D, D) at u*; ``sensitivity`` its s_k;
+        weights: (N, D, D) M = A^-1 - e e^T (:func:`score_weights`); contraction: (N, D)
+        c = grad_u tr(M H_R(u)) at u*
+        (:func:`unpred.reward.hessian_derivative.hessian_contraction_gradient`).
+
+    dL_n/dtheta_k = G_k . e + 1/2 tr(M dA_k) with dA_k = -H_k - T_k and tr(M T_k) = c . s_k:
+    the same as :func:`optimum_value_and_grad` (tested), zero where A is not positive definite.
+    """
+    trace_h = torch.einsum("nij,npij->np", weights, Hs)
+    trace_t = torch.einsum("nd,npd->np", contraction, sensitivity.s)
+    score = torch.einsum("npd,nd->np", G, residual) - 0.5 * (trace_h + trace_t)
+    return score * sensitivity.ok.to(score.dtype)[:, None]

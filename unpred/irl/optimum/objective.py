@@ -24,7 +24,9 @@ from unpred.irl.optimum.likelihood import (
     OptimumEval,
     curvature_at_optimum,
     gaussian_terms,
+    optimum_score,
     optimum_value_and_grad,
+    score_weights,
     sensitivities,
 )
 from unpred.irl.optimum.planning import tight_plans
@@ -32,7 +34,10 @@ from unpred.irl.optimum.result import OptimumConfig
 from unpred.planning.planner import PlannerConfig
 from unpred.reward.derivatives import feature_derivatives
 from unpred.reward.features import FeatureConfig, FeatureNormaliser
-from unpred.reward.hessian_derivative import hessian_directional_derivatives
+from unpred.reward.hessian_derivative import (
+    hessian_contraction_gradient,
+    hessian_directional_derivatives,
+)
 from unpred.reward.linear import LinearReward
 
 
@@ -197,7 +202,13 @@ class OptimumObjective:
         )
 
     def differentiate(self, point: OptimumPoint, fisher: bool = True) -> OptimumPoint:
-        """``point`` with its scores (N, p) and Fisher information (N, p, p) filled in."""
+        """``point`` with its scores (N, p) and, with ``fisher``, its Fisher information
+        (N, p, p) filled in.
+
+        The Fisher information needs every dA_k, so it takes p forward passes of the third
+        derivatives (:func:`hessian_directional_derivatives`); the scores alone need
+        tr(M T_k) only, one reverse pass (:func:`hessian_contraction_gradient`), which is what
+        ``fisher=False`` computes (``point.fisher`` stays None)."""
         n, k, _ = point.actions.shape
         p = len(self.features)
         residual = (self.demonstrations - point.actions).reshape(n, 2 * k)
@@ -215,24 +226,40 @@ class OptimumObjective:
             sensitivity[rows] = sens.s * use[:, None, None]
             self.timing.likelihood += time.perf_counter() - tock
             tick2 = time.perf_counter()
-            T = hessian_directional_derivatives(
-                self.scene.select(rows),
-                point.actions[rows],
-                sens.s,
-                point.theta,
-                self.feature_config,
-                self.normaliser,
-                self.features,
-                chunk_size=self.config.chunk_size,
-            )
-            self.timing.derivatives += time.perf_counter() - tick2 + tock - tick
-            tick = time.perf_counter()
-            ev: OptimumEval = optimum_value_and_grad(
-                point.theta, residual[rows], G, Hs, T, sens, fisher=fisher
-            )
-            grad[rows] = ev.grad * use[:, None]
-            if ev.fisher is not None:
+            if fisher:
+                T = hessian_directional_derivatives(
+                    self.scene.select(rows),
+                    point.actions[rows],
+                    sens.s,
+                    point.theta,
+                    self.feature_config,
+                    self.normaliser,
+                    self.features,
+                    chunk_size=self.config.chunk_size,
+                )
+                self.timing.derivatives += time.perf_counter() - tick2 + tock - tick
+                tick = time.perf_counter()
+                ev: OptimumEval = optimum_value_and_grad(
+                    point.theta, residual[rows], G, Hs, T, sens, fisher=True
+                )
+                grad[rows] = ev.grad * use[:, None]
                 info[rows] = ev.fisher * use[:, None, None]
+            else:
+                weights = score_weights(sens, residual[rows])
+                contraction = hessian_contraction_gradient(
+                    self.scene.select(rows),
+                    point.actions[rows],
+                    weights,
+                    point.theta,
+                    self.feature_config,
+                    self.normaliser,
+                    self.features,
+                    chunk_size=self.config.chunk_size,
+                )
+                self.timing.derivatives += time.perf_counter() - tick2 + tock - tick
+                tick = time.perf_counter()
+                score = optimum_score(residual[rows], G, Hs, sens, weights, contraction)
+                grad[rows] = score * use[:, None]
             self.timing.likelihood += time.perf_counter() - tick
         point.grad = grad
         point.fisher = info if fisher else None

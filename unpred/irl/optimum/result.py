@@ -10,7 +10,7 @@ from unpred.utils.errors import ConfigError
 
 EXTRA_STARTS = ("uniform", "none")
 INITIAL_PLANS = ("best", "planner", "demonstration")
-CURVATURES = ("fisher_secant", "fisher")
+CURVATURES = ("fisher_secant", "fisher", "bhhh_secant", "bhhh")
 
 
 @dataclass  # not frozen: a node of the irl config section, which Hydra merges into
@@ -18,12 +18,17 @@ class OptimumConfig:
     """Settings of :func:`unpred.irl.optimum.fit_optimum` (keys ``irl.optimum.*``).
 
     - max_iter: outer (scoring) iterations per start
-    - curvature: "fisher_secant" (default): the Fisher information plus a secant correction
-      learnt from the steps (NL2SOL's structured update), which converges in fewer outer
-      iterations where the observed curvature differs from the Fisher information; "fisher":
-      plain Fisher scoring
-    - step_tol: converged when every free weight's Fisher-scoring step (without the secant
-      correction) is below this many of its standard errors (weights at 0 with a negative
+    - curvature: the outer step's curvature. "fisher_secant" (default): the Fisher
+      information plus a secant correction learnt from the steps (NL2SOL's structured
+      update), which converges in fewer outer iterations where the observed curvature differs
+      from the Fisher information; "fisher": plain Fisher scoring; "bhhh_secant" and "bhhh":
+      the same with the outer product of the per-scenario scores (BHHH) in place of the
+      Fisher information. Its expectation under the model is the Fisher information, and it
+      needs the scores only, whose third derivatives are one reverse pass instead of p
+      forward ones; the exact Fisher information is then computed once, at the estimate, for
+      the standard errors
+    - step_tol: converged when every free weight's Fisher-scoring (or BHHH) step (without the
+      secant correction) is below this many of its standard errors (weights at 0 with a negative
       gradient are not free)
     - max_halvings: step halvings before a start gives up (the likelihood did not rise)
     - sufficient_increase: Armijo constant of the step acceptance
