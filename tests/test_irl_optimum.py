@@ -470,6 +470,30 @@ def test_bhhh_curvature_reaches_the_same_estimate_with_the_exact_fisher_at_the_e
     assert bhhh.fisher != result.fisher  # computed at its own theta, not copied
 
 
+def test_kept_derivatives_give_the_same_fit_with_fewer_passes(world, monkeypatch):
+    drawn, config, norm, theta, _ = world
+    calls = []
+    original = OptimumObjective._derivatives
+
+    def counted(self, rows, actions):
+        calls.append(rows)
+        return original(self, rows, actions)
+
+    monkeypatch.setattr(OptimumObjective, "_derivatives", counted)
+    results, passes = {}, {}
+    for keep in (True, False):
+        calls.clear()
+        settings = OptimumConfig(max_iter=3, extra_start="none", keep_derivatives=keep)
+        results[keep] = fit_optimum(drawn, FEATURE_NAMES, config, norm, theta, settings)
+        passes[keep] = len(calls)
+    # The same numbers up to the rounding of BLAS on differently aligned copies.
+    for key, rtol in (("theta", 1e-10), ("score", 1e-6), ("fisher", 1e-8)):
+        kept, again = (torch.tensor(getattr(results[k], key), dtype=F64) for k in (True, False))
+        assert relative_error(kept, again) < rtol, key
+    assert results[True].log_likelihood == pytest.approx(results[False].log_likelihood, rel=1e-12)
+    assert passes[True] < passes[False]
+
+
 def test_both_starts_are_reported_and_the_better_one_kept(world):
     drawn, config, norm, theta, _ = world
     settings = OptimumConfig(max_iter=2)

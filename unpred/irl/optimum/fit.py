@@ -382,6 +382,7 @@ def cold_check(objective: OptimumObjective, run: StartRun) -> None:
     and count the plans that differ from the continued ones by more than
     ``switch_distance``: continuation can leave the branch the planner would pick."""
     cold = objective.at(run.point.theta)
+    cold.derivatives = None  # kept for its counts and likelihood only
     moved = switched(
         objective.scene, run.point.actions, cold.actions, objective.config.switch_distance
     )

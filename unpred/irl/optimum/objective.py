@@ -74,6 +74,10 @@ class OptimumPoint:
     grad: Tensor | None = None
     fisher: Tensor | None = None
     sensitivity: Tensor | None = None
+    # G (b, p, D) and Hs (b, p, D, D) at ``actions``, per block of scenarios, as
+    # :meth:`OptimumObjective.evaluate` computed them (``keep_derivatives``): they do not depend
+    # on theta, and the scores at the same plans need them again.
+    derivatives: list[tuple[Tensor, Tensor]] | None = None
 
     @property
     def used(self) -> Tensor:
@@ -103,6 +107,7 @@ class OptimumPoint:
             value=torch.where(self.used, value, self.value),
             q=self.q * c,
             log_det=self.log_det + d * math.log(c),
+            derivatives=self.derivatives,
         )
 
 
@@ -179,9 +184,12 @@ class OptimumObjective:
         q = torch.zeros(n, dtype=torch.float64)
         log_det = torch.zeros(n, dtype=torch.float64)
         strict = torch.zeros(n, dtype=torch.bool)
+        kept: list[tuple[Tensor, Tensor]] | None = [] if self.config.keep_derivatives else None
         for rows in self._chunks():
             tick = time.perf_counter()
-            _, Hs = self._derivatives(rows, actions)
+            G, Hs = self._derivatives(rows, actions)
+            if kept is not None:
+                kept.append((G, Hs))
             tock = time.perf_counter()
             chol, ok = cholesky_factor(curvature_at_optimum(theta, Hs))
             q_rows, log_det[rows] = gaussian_terms(chol, residual[rows])
@@ -199,6 +207,7 @@ class OptimumObjective:
             value=value,
             q=q,
             log_det=log_det,
+            derivatives=kept,
         )
 
     def differentiate(self, point: OptimumPoint, fisher: bool = True) -> OptimumPoint:
@@ -215,12 +224,15 @@ class OptimumObjective:
         grad = torch.zeros(n, p, dtype=torch.float64)
         info = torch.zeros(n, p, p, dtype=torch.float64)
         sensitivity = torch.zeros(n, p, 2 * k, dtype=torch.float64)
-        for rows in self._chunks():
+        for block, rows in enumerate(self._chunks()):
             use = point.used[rows]
             if not bool(use.any()):
                 continue
             tick = time.perf_counter()
-            G, Hs = self._derivatives(rows, point.actions)
+            if point.derivatives is not None:
+                G, Hs = point.derivatives[block]
+            else:
+                G, Hs = self._derivatives(rows, point.actions)
             tock = time.perf_counter()
             sens = sensitivities(point.theta, G, Hs)
             sensitivity[rows] = sens.s * use[:, None, None]
@@ -264,4 +276,5 @@ class OptimumObjective:
         point.grad = grad
         point.fisher = info if fisher else None
         point.sensitivity = sensitivity
+        point.derivatives = None  # used; a fit keeps points, and each set is N p D^2 numbers
         return point

@@ -54,6 +54,9 @@ class OptimumConfig:
       and count the continued plans that differ (a diagnostic; one more plan per start)
     - chunk_size: scenarios per chunk of the Hessian assemblies inside a block (temporaries
       about 40 * chunk_size * p * (2K)^2 * 8 bytes)
+    - keep_derivatives: keep the features' G and H at the plans of each evaluated theta, so
+      that the scores at the accepted step do not compute them again (N p (2K)^2 8 bytes per
+      kept point: about 1.1 GB at N = 1000, K = 70, p = 7; false computes them twice)
     """
 
     max_iter: int = 30
@@ -71,6 +74,7 @@ class OptimumConfig:
     cold_check: bool = True
     block_size: int = 128
     chunk_size: int = 8
+    keep_derivatives: bool = True
 
     def __post_init__(self) -> None:
         for name, least in (
