@@ -207,6 +207,12 @@ def fit_speed(world: dict, n: int, curvature: str | None = None) -> dict:
             }  # fmt: skip
             for s in result.starts
         ],
+        # Per outer iteration of every start: where the solver's time goes.
+        "optimum_history": [
+            {k: h.get(k) for k in ("start", "iteration", "round", "log_likelihood", "step_se",
+                                   "step_length", "trials", "n_switched", "n_used")}
+            for h in result.history
+        ],  # fmt: skip
         "optimum_log_likelihood": result.log_likelihood,
         "optimum_log_likelihood_at_truth": at_truth.log_likelihood(),
         "optimum_theta": result.theta,

@@ -571,6 +571,7 @@ def test_unconverged_plans_are_excluded_and_counted(world):
         ("extra_start", "random"),
         ("curvature", "hessian"),
         ("block_size", 0),
+        ("step_growth", 0.5),
         ("sufficient_increase", 0.5),
     ],
 )

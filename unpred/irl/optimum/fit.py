@@ -200,6 +200,7 @@ def run_start(
     point = objective.differentiate(point.rescaled(_best_scale(point)), fisher=exact)
     history: list[dict[str, Any]] = []
     n_switched, iterations, rounds = 0, 0, 0
+    first = 1.0  # the first step length a line search tries
     p = point.theta.shape[0]
     while True:
         correction = torch.zeros(p, p, dtype=torch.float64)
@@ -223,7 +224,9 @@ def run_start(
                 break
             if round_iteration == config.max_iter:
                 break
-            accepted, t, trials, jumps = _line_search(objective, point, step, float(grad @ step))
+            accepted, t, trials, jumps = _line_search(
+                objective, point, step, float(grad @ step), first
+            )
             if accepted is None:
                 message = f"no increase along the step after {config.max_halvings} halvings"
                 break
@@ -232,10 +235,13 @@ def run_start(
                 log.info("%s start, iteration %d: %d plans switched local optimum", name,
                          iterations + 1, jumps)  # fmt: skip
             history[-1].update(step_length=t, trials=trials, n_switched=jumps)
+            if config.step_growth is not None:
+                # Far from the maximum the scoring step overshoots by a similar factor from one
+                # iteration to the next, and every trial re-plans N scenarios: start the next
+                # search near the length that was accepted here.
+                first = min(1.0, config.step_growth * t)
             previous = point
-            point = objective.differentiate(
-                accepted.rescaled(_best_scale(accepted)), fisher=exact
-            )
+            point = objective.differentiate(accepted.rescaled(_best_scale(accepted)), fisher=exact)
             iterations += 1
             if correction is not None:
                 if jumps:  # the likelihood jumped with those plans: no curvature to learn from
@@ -262,11 +268,16 @@ def run_start(
 
 
 def _line_search(
-    objective: OptimumObjective, point: OptimumPoint, step: Tensor, slope: float
+    objective: OptimumObjective,
+    point: OptimumPoint,
+    step: Tensor,
+    slope: float,
+    first: float = 1.0,
 ) -> tuple[OptimumPoint | None, float, int, int]:
-    """(accepted point or None, step length, trials, plans switched) along ``step`` (p,)."""
+    """(accepted point or None, step length, trials, plans switched) along ``step`` (p,),
+    trying the lengths ``first``, ``first`` / 2, ..."""
     config = objective.config
-    t, jumps = 1.0, 0
+    t, jumps = first, 0
     for halving in range(config.max_halvings + 1):
         trial_theta = torch.clamp(point.theta + t * step, min=0.0)
         trial = objective.at(trial_theta, init=point.predicted_actions(trial_theta))

@@ -31,6 +31,9 @@ class OptimumConfig:
       secant correction) is below this many of its standard errors (weights at 0 with a negative
       gradient are not free)
     - max_halvings: step halvings before a start gives up (the likelihood did not rise)
+    - step_growth: each line search after the first starts at min(1, step_growth times the
+      step length accepted by the previous one), instead of the full step (None: always the
+      full step); every trial re-plans all N scenarios
     - sufficient_increase: Armijo constant of the step acceptance
     - plan_grad_tol: relative gradient |dR/du|_inf / max(1, |R|) every plan is polished to by
       Newton (the planner's own default is 1e-6)
@@ -63,6 +66,7 @@ class OptimumConfig:
     curvature: str = "fisher_secant"
     step_tol: float = 1e-3
     max_halvings: int = 12
+    step_growth: float | None = 2.0
     sufficient_increase: float = 1e-4
     plan_grad_tol: float = 1e-10
     newton_iter: int = 30
@@ -91,6 +95,10 @@ class OptimumConfig:
         for name in ("block_size", "chunk_size"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"irl.optimum.{name} must be >= 1, got {getattr(self, name)}")
+        if self.step_growth is not None and not self.step_growth >= 1.0:
+            raise ConfigError(
+                f"irl.optimum.step_growth must be >= 1 or null, got {self.step_growth}"
+            )
         for name in ("step_tol", "plan_grad_tol", "switch_distance"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"irl.optimum.{name} must be > 0, got {getattr(self, name)}")
