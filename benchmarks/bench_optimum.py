@@ -62,6 +62,8 @@ from unpred.reward.features import (  # noqa: E402
 )
 
 DIRECTION = (0.5, 1.0, 1.0, 0.5, 1.0, 0.5, 1.0)
+HISTORY_KEYS = ("start", "iteration", "round", "log_likelihood", "step_se", "step_length",
+                "trials", "n_switched", "n_used")  # fmt: skip
 
 
 def score_z(scores: torch.Tensor) -> torch.Tensor:
@@ -208,11 +210,7 @@ def fit_speed(world: dict, n: int, curvature: str | None = None) -> dict:
             for s in result.starts
         ],
         # Per outer iteration of every start: where the solver's time goes.
-        "optimum_history": [
-            {k: h.get(k) for k in ("start", "iteration", "round", "log_likelihood", "step_se",
-                                   "step_length", "trials", "n_switched", "n_used")}
-            for h in result.history
-        ],  # fmt: skip
+        "optimum_history": [{k: h.get(k) for k in HISTORY_KEYS} for h in result.history],
         "optimum_log_likelihood": result.log_likelihood,
         "optimum_log_likelihood_at_truth": at_truth.log_likelihood(),
         "optimum_theta": result.theta,

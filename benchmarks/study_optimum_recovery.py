@@ -59,7 +59,7 @@ def replicate(n: int, seed: int, k: int, extra_start: str, curvature: str | None
         settings = OptimumConfig(extra_start=extra_start, curvature=curvature)
     ours = fit_optimum(
         scene, FEATURE_NAMES, world["config"], world["normaliser"],
-        torch.as_tensor(paper.theta).clamp_min(0.0), settings,
+        torch.as_tensor(paper.theta, dtype=torch.float64).clamp_min(0.0), settings,
     )  # fmt: skip
     ours_s = time.perf_counter() - tick
     return {
