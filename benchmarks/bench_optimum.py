@@ -276,7 +276,7 @@ def main() -> None:
             other = fit_speed(world, args.n_fit, args.compare_curvature)
             se = [abs(v) if v else math.nan for v in out["optimum_standard_errors"]]
             pairs = zip(out["optimum_theta"], other["optimum_theta"], se, strict=True)
-            shift = [abs(a - b) / s for a, b, s in pairs]
+            shift = [abs(a - b) / s for a, b, s in pairs if math.isfinite(s)] or [math.nan]
             out["compared"] = {
                 **{k: v for k, v in other.items() if k.startswith("optimum_")},
                 "time_ratio": other["optimum_fit_s"] / out["optimum_fit_s"],

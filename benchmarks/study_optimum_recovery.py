@@ -54,9 +54,10 @@ def replicate(n: int, seed: int, k: int, extra_start: str, curvature: str | None
     paper = fit_irl(draws.G[ok], draws.Hs[ok], feature_names=FEATURE_NAMES)
     paper_s = time.perf_counter() - tick
     tick = time.perf_counter()
-    settings = OptimumConfig(extra_start=extra_start)
+    options = {"extra_start": extra_start}
     if curvature is not None:
-        settings = OptimumConfig(extra_start=extra_start, curvature=curvature)
+        options["curvature"] = curvature
+    settings = OptimumConfig(**options)
     ours = fit_optimum(
         scene, FEATURE_NAMES, world["config"], world["normaliser"],
         torch.as_tensor(paper.theta, dtype=torch.float64).clamp_min(0.0), settings,
@@ -136,6 +137,12 @@ def main() -> None:
     done: list[dict] = []
     if args.json is not None and args.json.is_file():
         done = json.loads(args.json.read_text())["replicates"]
+        curvature = args.curvature or OptimumConfig().curvature
+        other = {r["optimum"].get("curvature") for r in done} - {curvature}
+        if other:
+            found = sorted(map(str, other))
+            sys.exit(f"{args.json}: replicates fitted with curvature {found}, not "
+                     f"{curvature}; give another --json")  # fmt: skip
         print(f"resuming: {len(done)} replicates in {args.json}")
     for seed in range(args.seeds):
         for n in args.n:

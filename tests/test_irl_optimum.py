@@ -115,8 +115,10 @@ def test_hessian_derivative_matches_forward_mode_through_the_reference_hessian()
         assert relative_error(T[i], ref) < 1e-12
 
 
-def test_contraction_gradient_is_the_hessian_derivative_contracted():
+def test_contraction_gradient_is_the_hessian_derivative_contracted(monkeypatch):
     # <W, T[v]> = c . v for every direction v, c = grad_u <W, H_R(u)>: one reverse pass.
+    # Blocks of 2 scenarios (LOCAL_BLOCK) and chunks of 1, so that the slicing is exercised.
+    monkeypatch.setattr("unpred.reward.hessian_derivative.LOCAL_BLOCK", 2)
     k, n = 9, 3
     scene = lane_change_batch(n=n, k=k, seed=5)
     config = FeatureConfig()
@@ -130,13 +132,24 @@ def test_contraction_gradient_is_the_hessian_derivative_contracted():
         scene, scene.ego_actions, directions, theta, config, norm, FEATURE_NAMES
     )
     c = hessian_contraction_gradient(
-        scene, scene.ego_actions, W, theta, config, norm, FEATURE_NAMES, chunk_size=2
+        scene, scene.ego_actions, W, theta, config, norm, FEATURE_NAMES, chunk_size=1
     )
     expected = torch.einsum("nij,nmij->nm", W, T)
     assert relative_error(torch.einsum("nd,nmd->nm", c, directions), expected) < 1e-12
-    # Not a contraction of the Hessian itself: the third derivatives are in it.
-    G, Hs = feature_derivatives(scene, scene.ego_actions, config, norm, FEATURE_NAMES)
-    assert relative_error(torch.einsum("nij,npij->np", W, Hs), expected[:, :1]) > 0.1
+    # And c itself against reverse mode through the whole composition (rollout, the local
+    # derivatives by nested forward mode, the assembly) of <W, H_R(u)>.
+    idx = feature_indices(FEATURE_NAMES)
+    x0, ctx = scene.ego_states[:, 0], step_context(scene)
+    weight = norm.scale[idx] * theta
+
+    def contraction(u):
+        states = rollout(x0, u)
+        lg, lh = local_derivatives(states, u, ctx, config, idx, weight)
+        h = assemble(x0, states, lg.sum(2, keepdim=True), lh.sum(2, keepdim=True))[1][:, 0]
+        return (W * h).sum()
+
+    reference = torch.func.grad(contraction)(scene.ego_actions).reshape(n, 2 * k)
+    assert relative_error(c, reference) < 1e-10
 
 
 # -------------------------------------------------- the likelihood's algebra on small problems
@@ -467,7 +480,6 @@ def test_bhhh_curvature_reaches_the_same_estimate_with_the_exact_fisher_at_the_e
     torch.testing.assert_close(
         torch.tensor(bhhh.standard_errors, dtype=F64), se, rtol=0.02, atol=0.0
     )
-    assert bhhh.fisher != result.fisher  # computed at its own theta, not copied
 
 
 def test_kept_derivatives_give_the_same_fit_with_fewer_passes(world, monkeypatch):

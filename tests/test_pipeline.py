@@ -22,6 +22,7 @@ from hydra import compose, initialize_config_dir
 
 from unpred.jobs import evaluate_job, train_job
 from unpred.pipeline import cache
+from unpred.pipeline.stages import data_stage, predictor_stage, scenario_sources
 from unpred.utils.cli import CONF_DIR, to_plain
 
 REPO = Path(__file__).resolve().parent.parent
@@ -481,3 +482,15 @@ def test_submitit_local_launcher_runs_a_sweep(trained, tmp_path):
     """The Slurm launcher's local executor: the same jobs, submitted as separate processes."""
     launcher = ["hydra/launcher=submitit_local", "hydra.launcher.timeout_min=20"]
     run_two_job_sweep(trained, tmp_path / "submitit", launcher, "features.c_p=50,500")
+
+
+def test_sigma_as_the_runs_own_measure_is_the_observed_z_computed_once(trained, tmp_path):
+    run_dir, data_dir, _ = trained
+    cfg = train_config(run_dir, data_dir, "predictor.z.measure=sigma")
+    prepared = data_stage(cfg)
+    checkpoint = predictor_stage(cfg, prepared, run_dir)
+    cache.STAGE_LOG.clear()
+    sources = scenario_sources(cfg, prepared, checkpoint, tmp_path, ["observed", "sigma"])
+    assert sources["sigma"] is sources["observed"]
+    assert [(stage, action) for stage, action, _, _ in cache.STAGE_LOG] == [("z", "computed")]
+    assert not (tmp_path / "z" / "sigma").exists()

@@ -203,8 +203,9 @@ def test_resume_continues_from_the_last_epoch(trained, world, tmp_path, monkeypa
     assert epochs == [2] and path.is_file()
 
 
+@pytest.mark.parametrize("batching", ["frame", "sample"])
 def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
-    world, tmp_path, monkeypatch
+    world, tmp_path, monkeypatch, batching
 ):
     validated = []
     original = LitPredictor.on_validation_epoch_end
@@ -214,7 +215,7 @@ def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
         return original(self)
 
     monkeypatch.setattr(LitPredictor, "on_validation_epoch_end", record)
-    epochs = {"training.pretrain_epochs": 2, "training.train_epochs": 1}
+    epochs = {"training.pretrain_epochs": 2, "training.train_epochs": 1, "data.batching": batching}
     weights = {}
     for every in (False, True):
         validated.clear()
@@ -225,6 +226,24 @@ def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
         assert weights[every]["epoch"] == 2
     for name, tensor in weights[True]["state_dict"].items():
         assert torch.equal(tensor, weights[False]["state_dict"][name]), name
+
+
+def test_a_plain_model_checkpoint_validates_every_epoch(world, tmp_path, monkeypatch):
+    # Every epoch competes for the best with Lightning's own ModelCheckpoint: all validated.
+    validated = []
+    original = LitPredictor.on_validation_epoch_end
+
+    def record(self):
+        validated.append(self.current_epoch)
+        return original(self)
+
+    monkeypatch.setattr(LitPredictor, "on_validation_epoch_end", record)
+    cfg = tiny_config(**{"training.pretrain_epochs": 2, "training.train_epochs": 1})
+    cfg["callbacks"] = {
+        "model_checkpoint": {"_target_": "lightning.pytorch.callbacks.ModelCheckpoint"}
+    }
+    assert train_or_load_predictor(cfg, world.tracks, tmp_path).is_file()
+    assert validated == [0, 1, 2]
 
 
 def test_best_checkpoint_is_an_nll_epoch(trained):

@@ -77,7 +77,10 @@ def fingerprint_settings(config: EstimatorConfig, method: str) -> dict[str, Any]
     is used (so a demonstration fit's cache survives a change of ``irl.optimum``)."""
     out: dict[str, Any] = {"irl": config.paper().__dict__.copy(), "method": method}
     if method == OPTIMUM:
-        out["optimum"] = config.optimum.__dict__.copy()
+        # keep_derivatives changes the memory held, not the fit (tested).
+        out["optimum"] = {
+            k: v for k, v in config.optimum.__dict__.items() if k != "keep_derivatives"
+        }
     return out
 
 

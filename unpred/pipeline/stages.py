@@ -141,7 +141,11 @@ class _ZTarget:
 
 
 def _z_target(
-    cfg: dict[str, Any], prepared: PreparedData, checkpoint: Path, run_dir: Path, variant
+    cfg: dict[str, Any],
+    prepared: PreparedData,
+    checkpoint: Path,
+    run_dir: Path,
+    variant: str | None,
 ) -> _ZTarget:
     config = build(ZConfig, cfg["predictor"]["z"], "predictor.z")
     out_dir = run_dir / "z"
@@ -183,6 +187,10 @@ def z_stages(
     differ only in ``measure`` and are not stored yet come from one pass of the predictor
     (:func:`~unpred.unpredictability.measure.compute_z_measures`)."""
     targets = {v: _z_target(cfg, prepared, checkpoint, run_dir, v) for v in variants}
+    # A variant whose options are the run's own (e.g. predictor.z.measure=sigma) is the
+    # observed z: computed and stored once, returned for both.
+    same_as = {v: next(w for w in targets if targets[w] == t) for v, t in targets.items()}
+    targets = {v: t for v, t in targets.items() if same_as[v] == v}
     out: dict[str | None, ScenarioSets] = {}
     # Targets to compute, grouped by their options other than the measure.
     groups: dict[ZConfig, list[str | None]] = {}
@@ -196,7 +204,7 @@ def z_stages(
         else:
             groups.setdefault(replace(target.config, measure=MEASURES[0]), []).append(variant)
     if not groups:
-        return out
+        return {v: out[same_as[v]] for v in same_as}
     smoothing_s = float(cfg["preprocess"]["smoothing_s"])
     index = TrackIndex(prepared.load_tracks())
     for shared, members in groups.items():
@@ -229,7 +237,7 @@ def z_stages(
             )
             record(target.label, "computed", target.out_dir)
             out[variant] = ScenarioSets(splits[variant], target.fingerprint)
-    return out
+    return {v: out[same_as[v]] for v in same_as}
 
 
 def scenario_sources(

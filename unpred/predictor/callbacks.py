@@ -1,13 +1,13 @@
 """The ModelCheckpoint of the predictor stage: the best epoch chosen among the NLL epochs only.
 
-The stage monitors ``val/nll``, the mixture NLL, which is logged every epoch. In the MSE
+The stage monitors ``val/nll``, the mixture NLL, which is logged every validated epoch. In the MSE
 epochs only the means are trained and the sigmas keep their initial values, so an MSE epoch's
 NLL says nothing about the network's uncertainty, and a "best" checkpoint taken from one would
 hand the unpredictability measure meaningless sigmas. :class:`PhaseModelCheckpoint` is
 Lightning's ModelCheckpoint that does not consider epochs before ``monitor_from_epoch`` for the
-best checkpoint (``last.ckpt`` is written every epoch as before); the stage sets it from
-``predictor.training.checkpoint_monitor_from_epoch``. :class:`ValidationFromEpoch` skips the
-validation of those epochs, which chooses nothing.
+best checkpoint (``last.ckpt`` is written as Lightning writes it, with every saved
+checkpoint); the stage sets it from ``predictor.training.checkpoint_monitor_from_epoch``.
+:class:`ValidationFromEpoch` skips the validation of those epochs, which chooses nothing.
 """
 
 from __future__ import annotations
@@ -35,10 +35,11 @@ class PhaseModelCheckpoint(ModelCheckpoint):
     def _save_topk_checkpoint(
         self, trainer: pl.Trainer, monitor_candidates: dict[str, Any]
     ) -> None:
-        # Nothing before monitor_from_epoch competes for the best, and those epochs are not
-        # validated by default (ValidationFromEpoch): the monitored key is missing there by
-        # design, which Lightning would warn about. Saving nothing is what the parent does too.
-        if trainer.current_epoch < self.monitor_from_epoch:
+        # With a monitor, nothing before monitor_from_epoch competes for the best and those
+        # epochs are not validated by default (ValidationFromEpoch): the monitored key is
+        # missing there by design, which Lightning would warn about; the parent saves nothing
+        # there either (check_monitor_top_k is False). Without a monitor the parent saves.
+        if self.monitor is not None and trainer.current_epoch < self.monitor_from_epoch:
             return
         super()._save_topk_checkpoint(trainer, monitor_candidates)
 
@@ -64,3 +65,8 @@ class ValidationFromEpoch(Callback):
             self._limit = trainer.limit_val_batches
         skip = trainer.current_epoch < self.first_epoch
         trainer.limit_val_batches = 0 if skip else self._limit
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        # A fit that ends before first_epoch leaves the Trainer able to validate again.
+        if self._limit is not None:
+            trainer.limit_val_batches = self._limit

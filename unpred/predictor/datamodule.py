@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import lightning.pytorch as pl
 import numpy as np
 import pandas as pd
+import torch
 from torch.utils.data import DataLoader, Sampler
 
 from unpred.data.splits import SPLITS
@@ -185,6 +186,10 @@ class PredictorDataModule(pl.LightningDataModule):
 
     def _loader(self, split: str, shuffle: bool, batch_size: int) -> DataLoader:
         samples = self.sets[split]
+        # Every iterator of a DataLoader draws a seed from its generator, torch's global one by
+        # default, which also shuffles the sample batches: the evaluation loaders get their own,
+        # so whether an epoch is validated does not change the next epoch's order.
+        generator = None if shuffle else torch.Generator().manual_seed(self.seed)
         return DataLoader(
             range(len(samples)),
             batch_size=batch_size,
@@ -192,6 +197,7 @@ class PredictorDataModule(pl.LightningDataModule):
             collate_fn=samples.collate,
             num_workers=self.data.num_workers,
             persistent_workers=self.data.num_workers > 0,
+            generator=generator,
         )
 
     def train_dataloader(self) -> DataLoader:

@@ -188,6 +188,10 @@ def predictor_fingerprint(setup: PredictorSetup, tracks: pd.DataFrame) -> str:
         "trainer": trainer,
         "best": {"monitor": checkpoint.monitor, "mode": checkpoint.mode},
     }
+    if setup.data.batching == "sample":
+        # Sample batches are shuffled by torch's global generator, which the evaluation loaders
+        # drew from until they got their own: the same config now trains another order.
+        relevant["evaluation_loader_generator"] = "own"
     return fingerprint(relevant, parents=[tracks_digest(tracks)])
 
 
@@ -264,8 +268,9 @@ def train_or_load_predictor(
     if isinstance(checkpoint, PhaseModelCheckpoint):
         checkpoint.monitor_from_epoch = setup.training.first_checkpoint_epoch
     callbacks: list[Any] = [checkpoint]
-    if not setup.training.validate_all_epochs:
-        callbacks.append(ValidationFromEpoch(setup.training.first_checkpoint_epoch))
+    if isinstance(checkpoint, PhaseModelCheckpoint) and not setup.training.validate_all_epochs:
+        # Only the phase checkpoint ignores the early epochs; another one needs them validated.
+        callbacks.append(ValidationFromEpoch(checkpoint.monitor_from_epoch))
     trainer = build_trainer(setup, out_dir, callbacks)
     trainer.fit(
         lit,

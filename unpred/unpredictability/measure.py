@@ -473,10 +473,10 @@ def compute_z_measures(
     the same predictions (the error of the mean, or the predicted spread). Each value is the
     ``(z, report)`` that :func:`compute_z` with that measure returns; ``config.measure`` is
     not used."""
-    setup = _prepare(model, tracks, config, smoothing_s)
     for measure in measures:
         if measure not in MEASURES:
             raise ConfigError(f"predictor.z.measure={measure!r}; expected one of {MEASURES}")
+    setup = _prepare(model, tracks, config, smoothing_s)
     plan_of = trailing_plan if setup.frames.window is None else before_start_plan
     plan = plan_of(setup.index, scenes, setup.frames)
     unique_rows, inverse = np.unique(plan.rows, return_inverse=True)

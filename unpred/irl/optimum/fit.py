@@ -23,7 +23,9 @@ One start, from theta_0:
    closed form (u* does not depend on the scale).
 2. Repeat: scores and Fisher at theta; free weights F = {theta_j > 0 or dL/dtheta_j > 0};
    step d_F = (I + S)_FF^-1 grad_F (0 elsewhere); stop when the plain Fisher step
-   I_FF^-1 grad_F is below ``step_tol`` standard errors in every weight. Otherwise try
+   I_FF^-1 grad_F is below ``step_tol`` standard errors in every weight. With ``curvature``
+   "bhhh*", I is the outer product of the scores throughout (the exact Fisher information is
+   computed once, at the end, for the standard errors). Otherwise try
    theta + t d projected on theta >= 0 for t = 1, 1/2, ..., planning warm from the current
    plans moved by their first-order change du*/dtheta, until sum_n L_n over the scenarios
    used at both points rises by at least ``sufficient_increase`` t grad^T d and no plan moved
@@ -194,14 +196,18 @@ def run_start(
     config = objective.config
     point = initial_point(objective, theta0)
     if not bool(point.used.any()):
+        point.derivatives = None
         why = "no plan at the start is a converged strict maximum"
         return StartRun(name, theta0.tolist(), point, 0, "no_demonstrations", why, math.nan, 0)
     exact = uses_fisher(config)
+    p = point.theta.shape[0]
+    if not exact and int(point.used.sum()) <= p:
+        # The outer product of n_used <= p scores is singular: the Fisher information instead.
+        exact = True
     point = objective.differentiate(point.rescaled(_best_scale(point)), fisher=exact)
     history: list[dict[str, Any]] = []
     n_switched, iterations, rounds = 0, 0, 0
     first = 1.0  # the first step length a line search tries
-    p = point.theta.shape[0]
     while True:
         correction = torch.zeros(p, p, dtype=torch.float64)
         if config.curvature in ("fisher", "bhhh"):
@@ -263,6 +269,7 @@ def run_start(
         log.info("%s start: %d plans moved to the branch nearer their demonstration", name,
                  swapped)  # fmt: skip
         point = objective.differentiate(merged.rescaled(_best_scale(merged)), fisher=exact)
+        first = 1.0  # other plans, another piece of the likelihood: the full step first
     return StartRun(name, theta0.tolist(), point, iterations, status, message, step_se,
                     n_switched, history)  # fmt: skip
 
@@ -290,6 +297,7 @@ def _line_search(
         smooth = jumps == 0 or halving >= config.switch_halvings
         if gain >= config.sufficient_increase * t * slope and bool(common.any()) and smooth:
             return trial, t, halving + 1, jumps
+        del trial  # its kept derivatives are not needed while the next trial is planned
         t *= 0.5
     return None, t, config.max_halvings + 1, jumps
 
@@ -302,8 +310,10 @@ def nearer_branches(objective: OptimumObjective, point: OptimumPoint) -> tuple[O
     margin = 1e-9 * point.value.abs().clamp_min(1.0)
     better = near.used & (~point.used | (near.value > point.value + margin))
     swapped = int(better.sum())
+    near.derivatives = None
     if not swapped:
         return point, 0
+    point.derivatives = None  # the merged plans are evaluated afresh
     actions = torch.where(better[:, None, None], near.actions, point.actions)
     converged = torch.where(better, near.converged, point.converged)
     return objective.evaluate(point.theta, actions, converged), swapped
@@ -381,7 +391,7 @@ def fit_optimum(
             if run.status != "no_demonstrations":
                 cold_check(objective, run)
     kept = _pick(runs)
-    if kept.point.fisher is None:
+    if kept.point.fisher is None and kept.status != "no_demonstrations":
         # The standard errors need the exact Fisher information: once, at the estimate.
         kept.point = objective.differentiate(kept.point, fisher=True)
     timing = {**objective.timing.as_dict(), "total": time.perf_counter() - tick}

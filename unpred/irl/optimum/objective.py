@@ -96,8 +96,12 @@ class OptimumPoint:
         return float(self.value[rows].sum())
 
     def rescaled(self, c: float) -> OptimumPoint:
-        """The point at c theta: u* is the same, A -> c A (module docstring of the likelihood)."""
+        """The point at c theta: u* is the same, A -> c A (module docstring of the likelihood).
+
+        The kept derivatives (independent of theta) move to the new point: this one drops them,
+        so that a fit holding both does not hold two copies."""
         d = self.actions.shape[1] * 2
+        derivatives, self.derivatives = self.derivatives, None
         value = self.value - 0.5 * (c - 1.0) * self.q + 0.5 * d * math.log(c)
         return OptimumPoint(
             theta=self.theta * c,
@@ -107,7 +111,7 @@ class OptimumPoint:
             value=torch.where(self.used, value, self.value),
             q=self.q * c,
             log_det=self.log_det + d * math.log(c),
-            derivatives=self.derivatives,
+            derivatives=derivatives,
         )
 
 
