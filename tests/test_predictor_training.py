@@ -203,18 +203,24 @@ def test_resume_continues_from_the_last_epoch(trained, world, tmp_path, monkeypa
     assert epochs == [2] and path.is_file()
 
 
-@pytest.mark.parametrize("batching", ["frame", "sample"])
-def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
-    world, tmp_path, monkeypatch, batching
-):
-    validated = []
+@pytest.fixture
+def validated(monkeypatch):
+    """The epochs validated, in order, while the test runs."""
+    epochs = []
     original = LitPredictor.on_validation_epoch_end
 
     def record(self):
-        validated.append(self.current_epoch)
+        epochs.append(self.current_epoch)
         return original(self)
 
     monkeypatch.setattr(LitPredictor, "on_validation_epoch_end", record)
+    return epochs
+
+
+@pytest.mark.parametrize("batching", ["frame", "sample"])
+def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
+    world, tmp_path, validated, batching
+):
     epochs = {"training.pretrain_epochs": 2, "training.train_epochs": 1, "data.batching": batching}
     weights = {}
     for every in (False, True):
@@ -228,16 +234,8 @@ def test_mse_epochs_are_validated_only_when_asked_and_the_weights_are_the_same(
         assert torch.equal(tensor, weights[False]["state_dict"][name]), name
 
 
-def test_a_plain_model_checkpoint_validates_every_epoch(world, tmp_path, monkeypatch):
+def test_a_plain_model_checkpoint_validates_every_epoch(world, tmp_path, validated):
     # Every epoch competes for the best with Lightning's own ModelCheckpoint: all validated.
-    validated = []
-    original = LitPredictor.on_validation_epoch_end
-
-    def record(self):
-        validated.append(self.current_epoch)
-        return original(self)
-
-    monkeypatch.setattr(LitPredictor, "on_validation_epoch_end", record)
     cfg = tiny_config(**{"training.pretrain_epochs": 2, "training.train_epochs": 1})
     cfg["callbacks"] = {
         "model_checkpoint": {"_target_": "lightning.pytorch.callbacks.ModelCheckpoint"}

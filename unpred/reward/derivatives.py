@@ -100,13 +100,14 @@ def weighted_hessian(theta: torch.Tensor, Hs: torch.Tensor) -> torch.Tensor:
     return (theta.to(Hs) @ Hs.reshape(n, p, d * d)).reshape(n, d, d)
 
 
-def _prepare(
+def derivative_inputs(
     scene: ScenarioBatch,
     actions: torch.Tensor,
     normaliser: FeatureNormaliser,
     features: tuple[str, ...],
 ) -> tuple[list[int], torch.Tensor, torch.Tensor, StepContext]:
-    """Feature indices, their scales (p,), x_0 (N, 3) and the step context on (N, K)."""
+    """Feature indices, their scales (p,), x_0 (N, 3) and the step context on (N, K), in the
+    dtype and on the device of ``actions`` (N, K, 2)."""
     n, k = scene.num_scenarios, scene.horizon
     assert actions.shape == (n, k, 2), f"actions {tuple(actions.shape)} != {(n, k, 2)}"
     idx = feature_indices(features)
@@ -117,7 +118,8 @@ def _prepare(
     return idx, scale, x0, ctx
 
 
-def _chunk(ctx: StepContext, rows: slice) -> StepContext:
+def context_rows(ctx: StepContext, rows: slice) -> StepContext:
+    """The step context of scenarios ``rows``."""
     return StepContext(*(t[rows] for t in ctx))
 
 
@@ -132,7 +134,7 @@ def reference_derivatives(
     dt: float = DT,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """G, H as in ``feature_derivatives`` by vmap(jacrev), vmap(hessian) through the rollout."""
-    idx, scale, x0, ctx = _prepare(scene, actions, normaliser, features)
+    idx, scale, x0, ctx = derivative_inputs(scene, actions, normaliser, features)
     n, k, _ = actions.shape
 
     def summed(u: torch.Tensor, x0_i: torch.Tensor, ctx_i: StepContext) -> torch.Tensor:
@@ -145,7 +147,7 @@ def reference_derivatives(
     gs, hs = [], []
     for start in range(0, n, chunk_size):
         rows = slice(start, start + chunk_size)
-        part = (u[rows], x0[rows], _chunk(ctx, rows))
+        part = (u[rows], x0[rows], context_rows(ctx, rows))
         gs.append(grad_fn(*part))
         hs.append(hess_fn(*part))
     return torch.cat(gs), torch.cat(hs)
@@ -162,7 +164,7 @@ def assembled_derivatives(
     dt: float = DT,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """G, H as in ``feature_derivatives`` by the exact O(K^2) chain-rule assembly."""
-    idx, scale, x0, ctx = _prepare(scene, actions, normaliser, features)
+    idx, scale, x0, ctx = derivative_inputs(scene, actions, normaliser, features)
     actions = actions.detach()
     n, k, _ = actions.shape
     p = len(idx)
@@ -175,7 +177,7 @@ def assembled_derivatives(
         rows = slice(start, start + block)
         states = rollout(x0[rows], actions[rows], dt)
         local_g, local_h = local_derivatives(
-            states, actions[rows], _chunk(ctx, rows), config, idx, scale
+            states, actions[rows], context_rows(ctx, rows), config, idx, scale
         )
         for sub in range(0, states.shape[0], chunk_size):
             part = slice(sub, sub + chunk_size)

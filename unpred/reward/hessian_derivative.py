@@ -33,15 +33,18 @@ from torch.func import grad, jvp, vmap
 
 from unpred.data.scenarios import ScenarioBatch
 from unpred.data.tracks import DT
-from unpred.reward.derivatives import LOCAL_BLOCK, local_derivatives
+from unpred.reward.derivatives import (
+    LOCAL_BLOCK,
+    context_rows,
+    derivative_inputs,
+    local_derivatives,
+)
 from unpred.reward.dynamics import rollout
 from unpred.reward.features import (
     FeatureConfig,
     FeatureNormaliser,
     StepContext,
-    feature_indices,
     features_at,
-    step_context,
 )
 from unpred.utils.errors import ConfigError
 
@@ -191,6 +194,20 @@ def local_reward_derivatives(
     )
 
 
+def _reward_inputs(
+    scene: ScenarioBatch,
+    actions: torch.Tensor,
+    theta: torch.Tensor,
+    normaliser: FeatureNormaliser,
+    features: tuple[str, ...],
+) -> tuple[list[int], torch.Tensor, torch.Tensor, StepContext]:
+    """:func:`~unpred.reward.derivatives.derivative_inputs` with the features' scales times
+    theta (p,): the weights of R's local derivatives."""
+    index, scale, x0, ctx = derivative_inputs(scene, actions, normaliser, features)
+    assert theta.shape == (len(index),), f"theta {tuple(theta.shape)} for {len(index)} features"
+    return index, scale * theta.to(scale), x0, ctx
+
+
 def hessian_directional_derivatives(
     scene: ScenarioBatch,
     actions: torch.Tensor,
@@ -218,13 +235,9 @@ def hessian_directional_derivatives(
     n, k, _ = actions.shape
     m = directions.shape[1]
     assert directions.shape == (n, m, 2 * k), f"directions {tuple(directions.shape)}"
-    index = feature_indices(features)
-    assert theta.shape == (len(index),), f"theta {tuple(theta.shape)} for {len(index)} features"
+    index, weight, x0, ctx = _reward_inputs(scene, actions, theta, normaliser, features)
     actions = actions.detach()
     directions = directions.detach().to(actions).reshape(n, m, k, 2).transpose(0, 1)
-    weight = normaliser.scale.to(actions)[index] * theta.to(actions)
-    x0 = scene.ego_states[:, 0].to(actions)
-    ctx = step_context(scene.to(actions.device), actions.dtype)
     out = actions.new_empty(n, m, 2 * k, 2 * k)
     block = max(chunk_size, LOCAL_BLOCK)
     for start in range(0, n, block):
@@ -232,7 +245,7 @@ def hessian_directional_derivatives(
         x0_b, u_b, v_b = x0[rows], actions[rows], directions[:, rows]  # v_b (m, b, K, 2)
         states = rollout(x0_b, u_b, dt)
         local_g, local_h, local_n = local_reward_derivatives(
-            states, u_b, StepContext(*(t[rows] for t in ctx)), config, index, weight
+            states, u_b, context_rows(ctx, rows), config, index, weight
         )
 
         def roll(u: torch.Tensor, x0_b=x0_b) -> torch.Tensor:
@@ -325,19 +338,15 @@ def hessian_contraction_gradient(
         raise ConfigError(f"chunk_size must be >= 1, got {chunk_size}")
     n, k, _ = actions.shape
     assert weights.shape == (n, 2 * k, 2 * k), f"weights {tuple(weights.shape)}"
-    index = feature_indices(features)
-    assert theta.shape == (len(index),), f"theta {tuple(theta.shape)} for {len(index)} features"
+    index, weight, x0, ctx = _reward_inputs(scene, actions, theta, normaliser, features)
     actions = actions.detach()
     weights = weights.detach().to(actions)
-    weight = normaliser.scale.to(actions)[index] * theta.to(actions)
-    x0 = scene.ego_states[:, 0].to(actions)
-    ctx = step_context(scene.to(actions.device), actions.dtype)
     out = actions.new_empty(n, 2 * k)
     block = max(chunk_size, LOCAL_BLOCK)
     for start in range(0, n, block):
         rows = slice(start, start + block)
         x0_b, u_b = x0[rows], actions[rows]
-        ctx_b = StepContext(*(t[rows] for t in ctx))
+        ctx_b = context_rows(ctx, rows)
         states = rollout(x0_b, u_b, dt)
         # The theta-weighted sums of the features' local derivatives: those of r_k itself.
         local_g, local_h = (

@@ -242,38 +242,23 @@ class OptimumObjective:
             sensitivity[rows] = sens.s * use[:, None, None]
             self.timing.likelihood += time.perf_counter() - tock
             tick2 = time.perf_counter()
+            at = (self.scene.select(rows), point.actions[rows])
+            reward = (point.theta, self.feature_config, self.normaliser, self.features)
+            chunk = {"chunk_size": self.config.chunk_size}
             if fisher:
-                T = hessian_directional_derivatives(
-                    self.scene.select(rows),
-                    point.actions[rows],
-                    sens.s,
-                    point.theta,
-                    self.feature_config,
-                    self.normaliser,
-                    self.features,
-                    chunk_size=self.config.chunk_size,
-                )
-                self.timing.derivatives += time.perf_counter() - tick2 + tock - tick
-                tick = time.perf_counter()
+                T = hessian_directional_derivatives(*at, sens.s, *reward, **chunk)
+            else:
+                weights = score_weights(sens, residual[rows])
+                contraction = hessian_contraction_gradient(*at, weights, *reward, **chunk)
+            self.timing.derivatives += time.perf_counter() - tick2 + tock - tick
+            tick = time.perf_counter()
+            if fisher:
                 ev: OptimumEval = optimum_value_and_grad(
                     point.theta, residual[rows], G, Hs, T, sens, fisher=True
                 )
                 grad[rows] = ev.grad * use[:, None]
                 info[rows] = ev.fisher * use[:, None, None]
             else:
-                weights = score_weights(sens, residual[rows])
-                contraction = hessian_contraction_gradient(
-                    self.scene.select(rows),
-                    point.actions[rows],
-                    weights,
-                    point.theta,
-                    self.feature_config,
-                    self.normaliser,
-                    self.features,
-                    chunk_size=self.config.chunk_size,
-                )
-                self.timing.derivatives += time.perf_counter() - tick2 + tock - tick
-                tick = time.perf_counter()
                 score = optimum_score(residual[rows], G, Hs, sens, weights, contraction)
                 grad[rows] = score * use[:, None]
             self.timing.likelihood += time.perf_counter() - tick
